@@ -23,7 +23,7 @@ from .core.gimbal import exact_chain, geo_pose_from_state, paper_chain
 from .core.imu_errors import ImuErrorModel, apply_errors, build_model, initial_carry, white_noise_sd
 from .core.imu_presets import preset
 from .core.kinematics import exact_rates, integrate_lobatto, interior_node_times, paper_kinematics
-from .core.rotation import dcm_to_euler, mv
+from .core.rotation import dcm_to_euler
 from .errors import AgisimError, InputError, SinkError, UsageError
 from .plugins import (
     GimbalProfile,
@@ -150,7 +150,7 @@ def _pose_from_state(s: PlatformState) -> PoseTruth:
 
 def _geo_to_ecef(p: Any) -> tuple[Array, Array]:
     """(r_e, v_e) (N, 3) of a paper-chain GeoPose (LLA, NED velocity)."""
-    return earth.geodetic_to_ecef(p.lat_rad, p.lon_rad, p.h_m), mv(earth.C_n_e(p.lat_rad, p.lon_rad), p.v_n)
+    return earth.ecef_position_velocity(p.lat_rad, p.lon_rad, p.h_m, p.v_n)
 
 
 @dataclass

@@ -81,25 +81,28 @@ class SyntheticSource(TruthSource):
         R_N0, R_E0 = earth.radii(L0)
         kN, kE = 1.0 / (R_N0 + h0), 1.0 / ((R_E0 + h0) * math.cos(L0))
         psi = psi0 + w * t
+        s_psi, c_psi = np.sin(psi), np.cos(psi)  # once each: this runs at every evaluation
         if w != 0.0:
-            N = V / w * (np.sin(psi) - math.sin(psi0))
-            E = V / w * (math.cos(psi0) - np.cos(psi))
+            N = V / w * (s_psi - math.sin(psi0))
+            E = V / w * (math.cos(psi0) - c_psi)
         else:
             N, E = V * t * math.cos(psi0), V * t * math.sin(psi0)
-        Nd, Ed = V * np.cos(psi), V * np.sin(psi)
-        Ndd, Edd = -V * w * np.sin(psi), V * w * np.cos(psi)
+        Nd, Ed = V * c_psi, V * s_psi
+        Ndd, Edd = -V * w * s_psi, V * w * c_psi
         z = np.zeros_like(t)
         lat = (L0 + kN * N, kN * Nd, kN * Ndd)
         lon = (lam0 + kE * E, kE * Ed, kE * Edd)
-        h = (h0 + p["climb"] * t, z + p["climb"], z)
+        h = (h0 + p["climb"] * t, np.full_like(t, p["climb"]), z)
+        rpy = np.empty((len(t), 3))
         if V > 0:
-            pitch = math.atan2(p["climb"], V)
             g = 9.80665
-            bank = math.radians(p["bank"]) if math.isfinite(p["bank"]) else math.atan2(V * w, g)
-            rpy = np.stack([z + bank, z + pitch, psi], -1)
+            rpy[:, 0] = math.radians(p["bank"]) if math.isfinite(p["bank"]) else math.atan2(V * w, g)
+            rpy[:, 1] = math.atan2(p["climb"], V)
         else:
-            rpy = np.stack([z + math.radians(p["roll"]), z + math.radians(p["pitch"]), psi], -1)
-        rpy_d = np.stack([z, z, z + w], -1)
+            rpy[:, 0], rpy[:, 1] = math.radians(p["roll"]), math.radians(p["pitch"])
+        rpy[:, 2] = psi
+        rpy_d = np.zeros((len(t), 3))
+        rpy_d[:, 2] = w
         return lat, lon, h, (rpy, rpy_d, np.zeros_like(rpy))
 
     def segments(self) -> Iterator[Segment]:

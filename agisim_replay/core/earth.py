@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .rotation import mtv, mv, transpose
+from .jit import kernel
+from .rotation import mv
 
 Array = np.ndarray
 
@@ -51,14 +52,14 @@ def geodetic_to_ecef(lat_rad: npt.ArrayLike, lon_rad: npt.ArrayLike, h_m: npt.Ar
     )
 
 
-def _heikkinen(r_e: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
-    """Closed-form (Heikkinen) geodetic conversion; returns (h, tan-lat numerator, p, x, y, hyp)
-    so that callers get sin/cos of latitude and longitude without trigonometric calls."""
-    r = np.asarray(r_e, dtype=float)
-    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+@kernel
+def heikkinen_row(x: float, y: float, z: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Closed-form (Heikkinen) geodetic conversion of one ECEF position (m): returns
+    (h_m, num, p) with tan(lat) = num / p and p = hypot(x, y), so that callers get sin/cos of
+    latitude and longitude without trigonometric calls."""
     a, b = R_0, R_P
     ep2 = (a * a - b * b) / (b * b)
-    p = np.hypot(x, y)
+    p = np.sqrt(x * x + y * y)  # no overflow at earth scales; hypot is 8x slower
     F = 54.0 * b * b * z * z
     G = p * p + (1.0 - E2) * z * z - E2 * (a * a - b * b)
     c = E2 * E2 * F * p * p / (G**3)
@@ -67,20 +68,30 @@ def _heikkinen(r_e: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
     P = F / (3.0 * k * k * G * G)
     Q = np.sqrt(1.0 + 2.0 * E2 * E2 * P)
     r0 = -P * E2 * p / (1.0 + Q) + np.sqrt(
-        np.maximum(0.5 * a * a * (1.0 + 1.0 / Q) - P * (1.0 - E2) * z * z / (Q * (1.0 + Q)) - 0.5 * P * p * p, 0.0)
+        max(0.5 * a * a * (1.0 + 1.0 / Q) - P * (1.0 - E2) * z * z / (Q * (1.0 + Q)) - 0.5 * P * p * p, 0.0)
     )
     V = np.sqrt((p - E2 * r0) ** 2 + (1.0 - E2) * z * z)
-    U = np.hypot(p - E2 * r0, z)
+    U = np.sqrt((p - E2 * r0) ** 2 + z * z)
     z0 = b * b * z / (a * V)
-    h = U * (1.0 - b * b / (a * V))
-    num = z + ep2 * z0  # tan(lat) = num / p
-    return h, num, p, x, y, np.hypot(num, p)
+    return U * (1.0 - b * b / (a * V)), z + ep2 * z0, p
+
+
+@kernel
+def _geodetic_rows(r, lat, lon, h):  # pragma: no cover - compiled
+    for k in range(r.shape[0]):
+        h[k], num, p = heikkinen_row(r[k, 0], r[k, 1], r[k, 2])
+        lat[k] = np.arctan2(num, p)
+        lon[k] = np.arctan2(r[k, 1], r[k, 0])
 
 
 def ecef_to_geodetic(r_e: Array) -> tuple[Array, Array, Array]:
-    """r_e (N, 3) m -> (lat_rad, lon_rad, h_m), closed form (Heikkinen), sub-mm accurate."""
-    h, num, p, x, y, _ = _heikkinen(r_e)
-    return np.arctan2(num, p), np.arctan2(y, x), h
+    """r_e (..., 3) m -> (lat_rad, lon_rad, h_m), closed form (Heikkinen), sub-mm accurate."""
+    r = np.asarray(r_e, dtype=float)
+    flat = np.ascontiguousarray(r.reshape(-1, 3))
+    out = np.empty((3, flat.shape[0]))
+    _geodetic_rows(flat, out[0], out[1], out[2])
+    lat, lon, h = (x.reshape(r.shape[:-1]) for x in out)
+    return lat, lon, h
 
 
 def _C_n_e_from_trig(sl: Array, cl: Array, so: Array, co: Array) -> Array:
@@ -105,48 +116,89 @@ def C_n_e(lat_rad: npt.ArrayLike, lon_rad: npt.ArrayLike) -> Array:
 
 
 def gravity_ecef(r_e: Array) -> Array:
-    """Groves' Gravity_ECEF: gravitation (J2) plus centrifugal acceleration g_e (N, 3) m/s²."""
+    """Groves' Gravity_ECEF: gravitation (J2) plus centrifugal acceleration g_e (..., 3) m/s²
+    at positions r_e (..., 3) m (zero at the earth's centre)."""
     r = np.asarray(r_e, dtype=float)
-    mag2 = np.sum(r * r, axis=-1)
+    flat = np.ascontiguousarray(r.reshape(-1, 3))
+    out = np.empty_like(flat)
+    _gravity_rows(flat, out)
+    return out.reshape(r.shape)
+
+
+@kernel
+def gravity_row(x: float, y: float, z: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Groves' Gravity_ECEF at one ECEF position (m) -> g_e (m/s²); callable from kernels."""
+    mag2 = x * x + y * y + z * z
+    if mag2 == 0.0:
+        return 0.0, 0.0, 0.0
     mag = np.sqrt(mag2)
-    safe = np.where(mag > 0.0, mag, 1.0)
-    z_scale = 5.0 * (r[..., 2] / safe) ** 2
-    k = 1.5 * J_2 * R_0 * R_0 / (safe * safe)
-    fac = np.stack([1.0 - z_scale, 1.0 - z_scale, 3.0 - z_scale], -1)
-    gamma = -MU / (safe**3)[..., None] * (r + k[..., None] * fac * r)
-    g = gamma.copy()
-    g[..., 0] += OMEGA_IE**2 * r[..., 0]
-    g[..., 1] += OMEGA_IE**2 * r[..., 1]
-    return np.where((mag > 0.0)[..., None], g, 0.0)
+    z_scale = 5.0 * (z / mag) ** 2
+    k = 1.5 * J_2 * R_0 * R_0 / (mag * mag)
+    f = -MU / mag**3
+    w2 = OMEGA_IE * OMEGA_IE
+    return (f * (x + k * (1.0 - z_scale) * x) + w2 * x,
+            f * (y + k * (1.0 - z_scale) * y) + w2 * y,
+            f * (z + k * (3.0 - z_scale) * z))
 
 
-def earth_rotation_dcm(dt_s: npt.ArrayLike) -> Array:
-    """Paper eq (9): C_Earth = DCM of the earth's rotation over ``dt_s`` (ECEF at t-dt -> ECEF at t)."""
-    a = OMEGA_IE * np.asarray(dt_s, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    out = np.zeros(np.shape(a) + (3, 3))
-    out[..., 0, 0] = c
-    out[..., 0, 1] = s
-    out[..., 1, 0] = -s
-    out[..., 1, 1] = c
-    out[..., 2, 2] = 1.0
-    return out
+@kernel
+def _gravity_rows(r, out):  # pragma: no cover - compiled
+    for k in range(r.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = gravity_row(r[k, 0], r[k, 1], r[k, 2])
 
 
 def ned_pose(r_e: Array, v_e: Array, C_b_e: Array) -> tuple[Array, Array, Array, Array, Array]:
-    """ECEF pose -> (lat_rad, lon_rad, h_m, v_n (N, 3), C_b_n (N, 3, 3)).
+    """ECEF pose (N, 3), (N, 3), (N, 3, 3) -> (lat_rad, lon_rad, h_m, v_n (N, 3), C_b_n (N, 3, 3)).
 
-    The NED frame is built from the conversion's own sin/cos of latitude and longitude (no
-    extra trigonometric calls: this runs for every emitted sample).
+    Heikkinen's closed form; the NED frame is built from the conversion's own sin/cos of
+    latitude and longitude (no extra trigonometric calls: this runs for every emitted sample).
     """
-    h, num, p, x, y, hyp = _heikkinen(r_e)
-    lat, lon = np.arctan2(num, p), np.arctan2(y, x)
-    safe_hyp = np.where(hyp > 0, hyp, 1.0)
-    safe_p = np.where(p > 0, p, 1.0)
-    sl, cl = num / safe_hyp, p / safe_hyp
-    so, co = np.where(p > 0, y / safe_p, 0.0), np.where(p > 0, x / safe_p, 1.0)
-    Cne = _C_n_e_from_trig(sl, cl, so, co)
-    return lat, lon, h, mtv(Cne, v_e), transpose(Cne) @ C_b_e
+    r, v, C = (np.ascontiguousarray(x, dtype=float) for x in (r_e, v_e, C_b_e))
+    n = r.shape[0]
+    lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
+    v_n, C_b_n = np.empty((n, 3)), np.empty((n, 3, 3))
+    _ned_pose_rows(r, v, C, lat, lon, h, v_n, C_b_n)
+    return lat, lon, h, v_n, C_b_n
+
+
+@kernel
+def _ned_pose_rows(r, v, C, lat, lon, h, v_n, C_b_n):  # pragma: no cover - compiled
+    for k in range(r.shape[0]):
+        x, y = r[k, 0], r[k, 1]
+        h[k], num, p = heikkinen_row(x, y, r[k, 2])
+        lat[k] = np.arctan2(num, p)
+        lon[k] = np.arctan2(y, x)
+        hyp = np.sqrt(num * num + p * p)
+        safe_hyp = hyp if hyp > 0 else 1.0
+        sl, cl = num / safe_hyp, p / safe_hyp
+        so, co = (y / p, x / p) if p > 0 else (0.0, 1.0)
+        # columns of C_n_e: the N, E, D unit vectors in ECEF
+        for i, u in enumerate(((-sl * co, -sl * so, cl), (-so, co, 0.0), (-cl * co, -cl * so, -sl))):
+            v_n[k, i] = u[0] * v[k, 0] + u[1] * v[k, 1] + u[2] * v[k, 2]
+            for j in range(3):
+                C_b_n[k, i, j] = u[0] * C[k, 0, j] + u[1] * C[k, 1, j] + u[2] * C[k, 2, j]
+
+
+def ecef_position_velocity(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array) -> tuple[Array, Array]:
+    """Geodetic position (N,) rad, rad, m and NED velocity (N, 3) m/s -> (r_e, v_e) (N, 3)."""
+    lat, lon, h, v = (np.ascontiguousarray(x, dtype=float) for x in (lat_rad, lon_rad, h_m, v_n))
+    r_e, v_e = np.empty((lat.shape[0], 3)), np.empty((lat.shape[0], 3))
+    _ecef_pv_rows(lat, lon, h, v, r_e, v_e)
+    return r_e, v_e
+
+
+@kernel
+def _ecef_pv_rows(lat, lon, h, v, r_e, v_e):  # pragma: no cover - compiled
+    for k in range(lat.shape[0]):
+        sl, cl, so, co = np.sin(lat[k]), np.cos(lat[k]), np.sin(lon[k]), np.cos(lon[k])
+        R_E = R_0 / np.sqrt(1.0 - E2 * sl * sl)
+        r_e[k, 0] = (R_E + h[k]) * cl * co
+        r_e[k, 1] = (R_E + h[k]) * cl * so
+        r_e[k, 2] = ((1.0 - E2) * R_E + h[k]) * sl
+        vn, ve, vd = v[k, 0], v[k, 1], v[k, 2]
+        v_e[k, 0] = -sl * co * vn - so * ve - cl * co * vd
+        v_e[k, 1] = -sl * so * vn + co * ve - cl * so * vd
+        v_e[k, 2] = cl * vn - sl * vd
 
 
 def ecef_pose(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array, C_b_n: Array) -> tuple[Array, Array, Array]:

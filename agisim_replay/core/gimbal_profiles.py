@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import InputError, UsageError
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, PlatformState
+from .jit import kernel
 
 Array = np.ndarray
 AXES = ("pan", "tilt", "roll")
@@ -59,9 +60,10 @@ class SineProfile(GimbalProfile):
         self.off = np.array([opts[f"{a}_offset_rad"] for a in AXES])
 
     def angles(self, t_rel_s: Array, platform: PlatformState, trajectory: Trajectory) -> GimbalAngles:
-        ph = np.asarray(t_rel_s, float)[:, None] * self.w
-        s, c = np.sin(ph), np.cos(ph)
-        return GimbalAngles(self.off + self.amp * s, self.amp * self.w * c, -self.amp * self.w**2 * s)
+        t = np.ascontiguousarray(t_rel_s, dtype=float)
+        out = np.empty((3, t.shape[0], 3))
+        _sine_rows(t, self.w, self.off, self.amp, self.amp * self.w, -self.amp * self.w**2, out[0], out[1], out[2])
+        return GimbalAngles(out[0], out[1], out[2])
 
 
 class FixedProfile(GimbalProfile):
@@ -102,3 +104,15 @@ class SourceProfile(GimbalProfile):
         if g is None:
             raise InputError("gimbal profile 'source' needs gimbal angles, but the source carries none")
         return g
+
+
+@kernel
+def _sine_rows(t, w, off, amp, a1, a2, th, th_d, th_dd):  # pragma: no cover - compiled
+    """theta = off + amp sin(w t) per axis, with its first and second derivatives."""
+    for k in range(t.shape[0]):
+        for j in range(3):
+            ph = t[k] * w[j]
+            s, c = np.sin(ph), np.cos(ph)
+            th[k, j] = off[j] + amp[j] * s
+            th_d[k, j] = a1[j] * c
+            th_dd[k, j] = a2[j] * s

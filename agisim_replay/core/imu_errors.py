@@ -24,10 +24,10 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..errors import UsageError
 from ..records import ImuSignals
+from .jit import kernel
 
 Array = np.ndarray
 
@@ -193,12 +193,22 @@ def _draw(states: dict[str, Any], proc: str, n: int) -> Array:
 
 
 def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
+    """First-order Gauss–Markov bias b_k = phi b_(k-1) + q w_k per axis from unit white w (N, 3),
+    stationary SD ``sd`` and correlation time ``tau`` (3,), starting after ``b0`` (3,)."""
     phi = np.exp(-dt / tau)
     q = sd * np.sqrt(1.0 - phi * phi)
     out = np.empty_like(w)
-    for j in range(3):  # three axes, each a vectorised first-order recursion
-        out[:, j], _ = lfilter([q[j]], [1.0, -phi[j]], w[:, j], zi=[phi[j] * b0[j]])
+    _gm_rows(np.ascontiguousarray(w), phi, q, np.asarray(b0, float), out)
     return out, out[-1].copy()
+
+
+@kernel
+def _gm_rows(w, phi, q, b0, out):  # pragma: no cover - compiled
+    for j in range(3):
+        b = b0[j]
+        for k in range(w.shape[0]):
+            b = q[j] * w[k, j] + phi[j] * b
+            out[k, j] = b
 
 
 def _running_sum(start: Array, inc: Array) -> Array:
@@ -247,18 +257,37 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
         b = _running_sum(rw_g, _draw(st, "gyro_rw", n) * (p.gyro_rrw * np.sqrt(dt_s)))
         rw_g = b[-1].copy()
         bias_g += b
-    f_m = bias_a + f @ (np.eye(3) + model.M_a).T
-    w_m = bias_g + w @ (np.eye(3) + model.M_g).T + f @ model.G_g.T
-    if np.any(p.accel_vrw):
-        f_m += _draw(st, "accel_white", n) * (p.accel_vrw / np.sqrt(dt_s))
-    if np.any(p.gyro_arw):
-        w_m += _draw(st, "gyro_white", n) * (p.gyro_arw / np.sqrt(dt_s))
-    f_m = np.clip(f_m, -p.accel_range_mps2, p.accel_range_mps2)
-    w_m = np.clip(w_m, -p.gyro_range_rps, p.gyro_range_rps)
-    dv, sum_dv, lev_dv = _quantise(f_m * dt_s, p.accel_lsb_mps2 * dt_s, carry.sum_dv, carry.level_dv)
-    dth, sum_dth, lev_dth = _quantise(w_m * dt_s, p.gyro_lsb_rps * dt_s, carry.sum_dth, carry.level_dth)
+    none = np.zeros((0, 3))
+    w_a = _draw(st, "accel_white", n) * (p.accel_vrw / np.sqrt(dt_s)) if np.any(p.accel_vrw) else none
+    w_g = _draw(st, "gyro_white", n) * (p.gyro_arw / np.sqrt(dt_s)) if np.any(p.gyro_arw) else none
+    dv_m, dth_m = np.empty((n, 3)), np.empty((n, 3))
+    _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), bias_a, bias_g,
+                 np.eye(3) + model.M_a, np.eye(3) + model.M_g, np.ascontiguousarray(model.G_g, dtype=float),
+                 w_a, w_g, np.broadcast_to(p.accel_range_mps2, 3).astype(float),
+                 np.broadcast_to(p.gyro_range_rps, 3).astype(float), float(dt_s), dv_m, dth_m)
+    dv, sum_dv, lev_dv = _quantise(dv_m, p.accel_lsb_mps2 * dt_s, carry.sum_dv, carry.level_dv)
+    dth, sum_dth, lev_dth = _quantise(dth_m, p.gyro_lsb_rps * dt_s, carry.sum_dth, carry.level_dth)
     meas = ImuSignals(dv / dt_s, dth / dt_s, dv, dth)
     return meas, ErrorCarry(st, gm_a, gm_g, rw_a, rw_g, sum_dv, lev_dv, sum_dth, lev_dth)
+
+
+@kernel
+def _sensor_rows(f, w, bias_a, bias_g, A, G, Gg, w_a, w_g, range_a, range_g, dt_s, dv, dth):  # pragma: no cover - compiled
+    """Eqs (17)–(18) per row, saturated, as increments: dv = clip(b_a + A f + w_a) dt,
+    dth = clip(b_g + G omega + G_g f + w_g) dt (white noise arrays of zero rows = off)."""
+    white_a, white_g = w_a.shape[0] > 0, w_g.shape[0] > 0
+    for k in range(f.shape[0]):
+        f0, f1, f2 = f[k, 0], f[k, 1], f[k, 2]
+        o0, o1, o2 = w[k, 0], w[k, 1], w[k, 2]
+        for i in range(3):
+            fa = bias_a[k, i] + (A[i, 0] * f0 + A[i, 1] * f1 + A[i, 2] * f2)
+            wg = bias_g[k, i] + (G[i, 0] * o0 + G[i, 1] * o1 + G[i, 2] * o2) + (Gg[i, 0] * f0 + Gg[i, 1] * f1 + Gg[i, 2] * f2)
+            if white_a:
+                fa += w_a[k, i]
+            if white_g:
+                wg += w_g[k, i]
+            dv[k, i] = min(max(fa, -range_a[i]), range_a[i]) * dt_s
+            dth[k, i] = min(max(wg, -range_g[i]), range_g[i]) * dt_s
 
 
 def white_noise_sd(model: ImuErrorModel, dt_s: float) -> tuple[Array, Array]:

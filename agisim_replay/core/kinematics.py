@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..records import PlatformState
-from . import earth
-from .rotation import cross, mtv, skew, transpose
+from .earth import OMEGA_IE, gravity_row
+from .gimbal import dcm_pair_rate
+from .jit import kernel
 
 Array = np.ndarray
 
@@ -28,11 +29,22 @@ def exact_rates(s: PlatformState) -> tuple[Array, Array]:
 
     omega_ib_b = omega_eb_b + C_e_b omega_ie_e; f_ib_b = C_e_b (a_eb_e + 2 Omega_ie v_eb_e - g_e(r)).
     """
-    omega_ib_b = s.omega_eb_b + earth.OMEGA_IE * s.C_b_e[:, 2, :]
-    f_ib_e = s.a_e - earth.gravity_ecef(s.r_e)
-    f_ib_e[:, 0] -= 2.0 * earth.OMEGA_IE * s.v_e[:, 1]
-    f_ib_e[:, 1] += 2.0 * earth.OMEGA_IE * s.v_e[:, 0]
-    return mtv(s.C_b_e, f_ib_e), omega_ib_b
+    f, w = np.empty((len(s), 3)), np.empty((len(s), 3))
+    args = (s.C_b_e, s.r_e, s.v_e, s.a_e, s.omega_eb_b)
+    _exact_rates_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), f, w)
+    return f, w
+
+
+@kernel
+def _exact_rates_rows(C, r, v, a, w_eb, f, w):  # pragma: no cover - compiled
+    for k in range(C.shape[0]):
+        gx, gy, gz = gravity_row(r[k, 0], r[k, 1], r[k, 2])
+        fx = a[k, 0] - gx - 2.0 * OMEGA_IE * v[k, 1]
+        fy = a[k, 1] - gy + 2.0 * OMEGA_IE * v[k, 0]
+        fz = a[k, 2] - gz
+        for m in range(3):
+            w[k, m] = w_eb[k, m] + OMEGA_IE * C[k, 2, m]
+            f[k, m] = C[k, 0, m] * fx + C[k, 1, m] * fy + C[k, 2, m] * fz
 
 
 def interior_node_times(t_end_s: Array, dt_s: float) -> Array:
@@ -45,16 +57,6 @@ def integrate_lobatto(start: Array, interior: Array, end: Array, dt_s: float) ->
     return dt_s * (LOB_W[0] * start + LOB_W[1] * interior[:, 0] + LOB_W[2] * interior[:, 1] + LOB_W[3] * end) / 2.0
 
 
-def solve3(A: Array, b: Array) -> Array:
-    """Solve A x = b for stacks of 3x3 systems (N, 3, 3), (N, 3) by Cramer's rule (well
-    conditioned here: A is within ~1e-8 of a rotation)."""
-    c0 = cross(A[:, :, 1], A[:, :, 2])
-    c1 = cross(A[:, :, 2], A[:, :, 0])
-    c2 = cross(A[:, :, 0], A[:, :, 1])
-    det = np.sum(A[:, :, 0] * c0, axis=1)
-    return np.stack([np.sum(c0 * b, 1), np.sum(c1 * b, 1), np.sum(c2 * b, 1)], -1) / det[:, None]
-
-
 def paper_kinematics(
     C_b_e: Array, v_e: Array, r_e: Array, old: tuple[Array, Array, Array], dt_s: float
 ) -> tuple[Array, Array]:
@@ -63,36 +65,63 @@ def paper_kinematics(
     C_b_e (N, 3, 3), v_e, r_e (N, 3): IMU pose at the interval ends; ``old`` = (C_b_e, v_e, r_e)
     at the interval starts (N, ...). Returns (f_ib_b, omega_ib_b) (N, 3), average over each interval.
     """
-    C_old, v_old, r_old = old
-    alpha_ie = earth.OMEGA_IE * dt_s
-    C_earth = earth.earth_rotation_dcm(dt_s)  # eq (9)
-    dC = transpose(C_b_e) @ C_earth @ C_old  # eq (10)
-    alpha = 0.5 * np.stack(
-        [dC[:, 1, 2] - dC[:, 2, 1], dC[:, 2, 0] - dC[:, 0, 2], dC[:, 0, 1] - dC[:, 1, 0]], -1
-    )
-    temp = np.arccos(np.clip(0.5 * (np.trace(dC, axis1=1, axis2=2) - 1.0), -1.0, 1.0))
-    big = temp > 2e-5
-    alpha = alpha * np.where(big, temp / np.sin(np.where(big, temp, 1.0)), 1.0)[:, None]
-    omega_ib_b = alpha / dt_s
-    f_ib_e = (  # eq (11)
-        (v_e - v_old) / dt_s
-        - earth.gravity_ecef(r_old)
-        + 2.0 * cross(np.broadcast_to(earth.OMEGA_IE_E, v_old.shape), v_old)
-    )
-    mag2 = np.sum(alpha * alpha, axis=1)
-    mag = np.sqrt(mag2)
-    A = skew(alpha)
-    safe = np.where(mag > 1e-8, mag, 1.0)
-    c1 = np.where(mag > 1e-8, (1.0 - np.cos(safe)) / safe**2, 0.0)
-    c2 = np.where(mag > 1e-8, (1.0 - np.sin(safe) / safe) / safe**2, 0.0)
-    # eq (15): I + c1 A + c2 A², with A² = alpha alpha^T - |alpha|² I for a skew matrix
-    C_avg_bb = c1[:, None, None] * A + c2[:, None, None] * (alpha[:, :, None] * alpha[:, None, :])
-    C_avg_bb += (1.0 - c2 * mag2)[:, None, None] * np.eye(3)
-    ave_C = C_old @ C_avg_bb  # eq (14), then the earth-rotation term -0.5 [alpha_ie ×] C_old:
-    ave_C[:, 0, :] += 0.5 * alpha_ie * C_old[:, 1, :]
-    ave_C[:, 1, :] -= 0.5 * alpha_ie * C_old[:, 0, :]
-    f_ib_b = solve3(ave_C, f_ib_e)  # eq (13)
-    return f_ib_b, omega_ib_b
+    n = C_b_e.shape[0]
+    f, w = np.empty((n, 3)), np.empty((n, 3))
+    args = (C_b_e, v_e, r_e, *old)
+    _paper_kinematics_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), float(dt_s), f, w)
+    return f, w
 
 
-__all__ = ["exact_rates", "integrate_lobatto", "interior_node_times", "paper_kinematics", "solve3"]
+@kernel
+def _paper_kinematics_rows(C, v, r, C_old, v_old, r_old, dt_s, f, w):  # pragma: no cover - compiled
+    a_ie = OMEGA_IE * dt_s
+    ce, se = np.cos(a_ie), np.sin(a_ie)
+    Ce = np.empty((3, 3))  # eq (9): C_Earth, then C_Earth C_old per row
+    M = np.empty((3, 3))  # ave_C, eqs (13)-(16)
+    for k in range(C.shape[0]):
+        Co = C_old[k]
+        for j in range(3):
+            Ce[0, j] = ce * Co[0, j] + se * Co[1, j]
+            Ce[1, j] = -se * Co[0, j] + ce * Co[1, j]
+            Ce[2, j] = Co[2, j]
+        ax, ay, az = dcm_pair_rate(C[k], Ce, 1.0, 2e-5)  # eq (10): alpha_ib_b (rad)
+        w[k, 0], w[k, 1], w[k, 2] = ax / dt_s, ay / dt_s, az / dt_s
+        gx, gy, gz = gravity_row(r_old[k, 0], r_old[k, 1], r_old[k, 2])
+        fx = (v[k, 0] - v_old[k, 0]) / dt_s - gx - 2.0 * OMEGA_IE * v_old[k, 1]  # eq (11)
+        fy = (v[k, 1] - v_old[k, 1]) / dt_s - gy + 2.0 * OMEGA_IE * v_old[k, 0]
+        fz = (v[k, 2] - v_old[k, 2]) / dt_s - gz
+        mag2 = ax * ax + ay * ay + az * az
+        mag = np.sqrt(mag2)
+        c1, c2 = 0.0, 0.0
+        if mag > 1e-8:
+            c1 = (1.0 - np.cos(mag)) / mag2
+            c2 = (1.0 - np.sin(mag) / mag) / mag2
+        # eq (15): C_avg = I + c1 A + c2 A², with A² = alpha alpha^T - |alpha|² I for A = [alpha ×]
+        d = 1.0 - c2 * mag2
+        B00, B01, B02 = d + c2 * ax * ax, -c1 * az + c2 * ax * ay, c1 * ay + c2 * ax * az
+        B10, B11, B12 = c1 * az + c2 * ay * ax, d + c2 * ay * ay, -c1 * ax + c2 * ay * az
+        B20, B21, B22 = -c1 * ay + c2 * az * ax, c1 * ax + c2 * az * ay, d + c2 * az * az
+        for i in range(3):  # eq (14): ave_C = C_old C_avg - 0.5 [alpha_ie ×] C_old
+            M[i, 0] = Co[i, 0] * B00 + Co[i, 1] * B10 + Co[i, 2] * B20
+            M[i, 1] = Co[i, 0] * B01 + Co[i, 1] * B11 + Co[i, 2] * B21
+            M[i, 2] = Co[i, 0] * B02 + Co[i, 1] * B12 + Co[i, 2] * B22
+        for j in range(3):
+            M[0, j] += 0.5 * a_ie * Co[1, j]
+            M[1, j] -= 0.5 * a_ie * Co[0, j]
+        # eq (13): f_ib_b = ave_C^-1 f_ib_e (Cramer's rule: ave_C is within ~1e-8 of a rotation)
+        c0x = M[1, 1] * M[2, 2] - M[2, 1] * M[1, 2]
+        c0y = M[2, 1] * M[0, 2] - M[0, 1] * M[2, 2]
+        c0z = M[0, 1] * M[1, 2] - M[1, 1] * M[0, 2]
+        c1x = M[1, 2] * M[2, 0] - M[2, 2] * M[1, 0]
+        c1y = M[2, 2] * M[0, 0] - M[0, 2] * M[2, 0]
+        c1z = M[0, 2] * M[1, 0] - M[1, 2] * M[0, 0]
+        c2x = M[1, 0] * M[2, 1] - M[2, 0] * M[1, 1]
+        c2y = M[2, 0] * M[0, 1] - M[0, 0] * M[2, 1]
+        c2z = M[0, 0] * M[1, 1] - M[1, 0] * M[0, 1]
+        det = M[0, 0] * c0x + M[1, 0] * c0y + M[2, 0] * c0z
+        f[k, 0] = (c0x * fx + c0y * fy + c0z * fz) / det
+        f[k, 1] = (c1x * fx + c1y * fy + c1z * fz) / det
+        f[k, 2] = (c2x * fx + c2y * fy + c2z * fz) / det
+
+
+__all__ = ["exact_rates", "integrate_lobatto", "interior_node_times", "paper_kinematics"]

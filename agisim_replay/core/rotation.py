@@ -143,34 +143,6 @@ def cross(a: Array, b: Array) -> Array:
     return out
 
 
-_AXIS_PAIRS = ((1, 2), (2, 0), (0, 1))
-
-
-def compose_axis(C: Array, axis: int, c: Array, s: Array) -> Array:
-    """``C @ rot_axis(axis, angle)`` from cos/sin (N,) without a full matrix product.
-
-    Row by row on 1-D views: numpy is several times faster on those than on (N, 3) blocks
-    broadcast against (N, 1) columns.
-    """
-    i, j = _AXIS_PAIRS[axis]
-    out = C.copy()
-    for r in range(3):
-        ci, cj = C[:, r, i], C[:, r, j]
-        out[:, r, i] = ci * c + cj * s
-        out[:, r, j] = cj * c - ci * s
-    return out
-
-
-def axis_rotate_t(v: Array, axis: int, c: Array, s: Array) -> Array:
-    """``rot_axis(axis, angle).T @ v`` for (N, 3) vectors from cos/sin (N,)."""
-    i, j = _AXIS_PAIRS[axis]
-    out = np.empty_like(v)
-    out[:, axis] = v[:, axis]
-    out[:, i] = c * v[:, i] + s * v[:, j]
-    out[:, j] = c * v[:, j] - s * v[:, i]
-    return out
-
-
 def transpose(C: Array) -> Array:
     """Transpose of a stack of matrices (..., 3, 3)."""
     return np.swapaxes(C, -1, -2)

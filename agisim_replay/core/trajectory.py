@@ -15,8 +15,8 @@ import numpy as np
 
 from ..plugins import Trajectory
 from ..records import GimbalAngles, PlatformState
-from . import earth
-from .rotation import cross, mtv, mv
+from .earth import E2, R_0
+from .jit import kernel
 
 Array = np.ndarray
 Triple = tuple[Array, Array, Array]
@@ -29,79 +29,98 @@ def state_from_geodetic(t_s: Array, lat: Triple, lon: Triple, h: Triple, rpy: Tr
     rpy: a triple of (N, 3) arrays (roll, pitch, yaw of C_b_n in rad and derivatives).
     Every sine and cosine is computed once (this is the hot path of analytic sources).
     """
-    L, Ld, Ldd = lat
-    lam, lamd, lamdd = lon
-    hh, hd, hdd = h
-    n = np.shape(L)[0]
-    sL, cL, sl, cl = np.sin(L), np.cos(L), np.sin(lam), np.cos(lam)
-    d = 1.0 - earth.E2 * sL * sL
-    rd = np.sqrt(d)
-    R_E = earth.R_0 / rd
-    R_N = R_E * (1.0 - earth.E2) / d
-    dR_E = R_E * earth.E2 * sL * cL / d
-    dR_N = 3.0 * R_N * earth.E2 * sL * cL / d
+    t = np.asarray(t_s, float)
+    n = t.shape[0]
+    r_e, v_e, a_e, om, al = (np.empty((n, 3)) for _ in range(5))
+    C_b_e = np.empty((n, 3, 3))
+    geo = [_rows(x, (n,)) for x in (*lat, *lon, *h)]
+    eul = [_rows(x, (n, 3)) for x in rpy]
+    _geodetic_state(*geo, *eul, r_e, v_e, a_e, C_b_e, om, al)
+    return PlatformState(t, r_e, v_e, a_e, C_b_e, om, al)
 
-    Cne = np.empty((n, 3, 3))
-    Cne[:, 0, 0] = -sL * cl
-    Cne[:, 1, 0] = -sL * sl
-    Cne[:, 2, 0] = cL
-    Cne[:, 0, 1] = -sl
-    Cne[:, 1, 1] = cl
-    Cne[:, 2, 1] = 0.0
-    Cne[:, 0, 2] = -cL * cl
-    Cne[:, 1, 2] = -cL * sl
-    Cne[:, 2, 2] = -sL
-    r_e = np.empty((n, 3))
-    r_e[:, 0] = (R_E + hh) * cL * cl
-    r_e[:, 1] = (R_E + hh) * cL * sl
-    r_e[:, 2] = ((1.0 - earth.E2) * R_E + hh) * sL
 
-    v_n = np.empty((n, 3))
-    v_n[:, 0] = (R_N + hh) * Ld
-    v_n[:, 1] = (R_E + hh) * cL * lamd
-    v_n[:, 2] = -hd
-    # d/dt v_n + omega_en_n × v_n, omega_en_n = [λ' cos L, -L', -λ' sin L]
-    w_en = np.empty((n, 3))
-    w_en[:, 0] = lamd * cL
-    w_en[:, 1] = -Ld
-    w_en[:, 2] = -lamd * sL
-    acc_n = cross(w_en, v_n)
-    acc_n[:, 0] += (dR_N * Ld + hd) * Ld + (R_N + hh) * Ldd
-    acc_n[:, 1] += (dR_E * Ld + hd) * cL * lamd - (R_E + hh) * sL * Ld * lamd + (R_E + hh) * cL * lamdd
-    acc_n[:, 2] -= hdd
-    wd_en = np.empty((n, 3))
-    wd_en[:, 0] = lamdd * cL - lamd * sL * Ld
-    wd_en[:, 1] = -Ldd
-    wd_en[:, 2] = -lamdd * sL - lamd * cL * Ld
+def _rows(x: Array, shape: tuple[int, ...]) -> Array:
+    """``x`` as a C-contiguous float array of ``shape`` (broadcast only when it is not one already)."""
+    if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), shape))
 
-    e, ed, edd = rpy
-    cp, sp = np.cos(e[:, 0]), np.sin(e[:, 0])
-    ct, st = np.cos(e[:, 1]), np.sin(e[:, 1])
-    cy, sy = np.cos(e[:, 2]), np.sin(e[:, 2])
-    C_b_n = np.empty((n, 3, 3))
-    C_b_n[:, 0, 0] = ct * cy
-    C_b_n[:, 0, 1] = -cp * sy + sp * st * cy
-    C_b_n[:, 0, 2] = sp * sy + cp * st * cy
-    C_b_n[:, 1, 0] = ct * sy
-    C_b_n[:, 1, 1] = cp * cy + sp * st * sy
-    C_b_n[:, 1, 2] = -sp * cy + cp * st * sy
-    C_b_n[:, 2, 0] = -st
-    C_b_n[:, 2, 1] = sp * ct
-    C_b_n[:, 2, 2] = cp * ct
-    pd, td, yd = ed[:, 0], ed[:, 1], ed[:, 2]
-    pdd, tdd, ydd = edd[:, 0], edd[:, 1], edd[:, 2]
-    w_nb = np.empty((n, 3))
-    w_nb[:, 0] = pd - st * yd
-    w_nb[:, 1] = cp * td + sp * ct * yd
-    w_nb[:, 2] = -sp * td + cp * ct * yd
-    wd_nb = np.empty((n, 3))
-    wd_nb[:, 0] = pdd - ct * td * yd - st * ydd
-    wd_nb[:, 1] = -sp * pd * td + cp * tdd + cp * pd * ct * yd - sp * st * td * yd + sp * ct * ydd
-    wd_nb[:, 2] = -cp * pd * td - sp * tdd - sp * pd * ct * yd - cp * st * td * yd + cp * ct * ydd
-    w_en_b = mtv(C_b_n, w_en)
-    omega = w_en_b + w_nb
-    alpha = mtv(C_b_n, wd_en) + wd_nb - cross(w_nb, w_en_b)
-    return PlatformState(np.asarray(t_s, float), r_e, mv(Cne, v_n), mv(Cne, acc_n), Cne @ C_b_n, omega, alpha)
+
+@kernel
+def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, edd_,
+                    r_e, v_e, a_e, C_b_e, om, al):  # pragma: no cover - compiled
+    """Row loop of :func:`state_from_geodetic` (outputs written in place)."""
+    for k in range(L_.shape[0]):
+        L, Ld, Ldd = L_[k], Ld_[k], Ldd_[k]
+        lamd, lamdd = lamd_[k], lamdd_[k]
+        hh, hd, hdd = h_[k], hd_[k], hdd_[k]
+        sL, cL, sl, cl = np.sin(L), np.cos(L), np.sin(lam_[k]), np.cos(lam_[k])
+        d = 1.0 - E2 * sL * sL
+        R_E = R_0 / np.sqrt(d)
+        R_N = R_E * (1.0 - E2) / d
+        dR_E = R_E * E2 * sL * cL / d
+        dR_N = 3.0 * R_N * E2 * sL * cL / d
+        # C_n_e: columns are the N, E, D unit vectors in ECEF
+        n00, n01, n02 = -sL * cl, -sl, -cL * cl
+        n10, n11, n12 = -sL * sl, cl, -cL * sl
+        n20, n21, n22 = cL, 0.0, -sL
+        r_e[k, 0] = (R_E + hh) * cL * cl
+        r_e[k, 1] = (R_E + hh) * cL * sl
+        r_e[k, 2] = ((1.0 - E2) * R_E + hh) * sL
+        vn0 = (R_N + hh) * Ld
+        vn1 = (R_E + hh) * cL * lamd
+        vn2 = -hd
+        # d/dt v_n + omega_en_n × v_n, omega_en_n = [λ' cos L, -L', -λ' sin L]
+        we0, we1, we2 = lamd * cL, -Ld, -lamd * sL
+        an0 = we1 * vn2 - we2 * vn1 + (dR_N * Ld + hd) * Ld + (R_N + hh) * Ldd
+        an1 = (we2 * vn0 - we0 * vn2 + (dR_E * Ld + hd) * cL * lamd - (R_E + hh) * sL * Ld * lamd
+               + (R_E + hh) * cL * lamdd)
+        an2 = we0 * vn1 - we1 * vn0 - hdd
+        wd0 = lamdd * cL - lamd * sL * Ld
+        wd1 = -Ldd
+        wd2 = -lamdd * sL - lamd * cL * Ld
+        v_e[k, 0] = n00 * vn0 + n01 * vn1 + n02 * vn2
+        v_e[k, 1] = n10 * vn0 + n11 * vn1 + n12 * vn2
+        v_e[k, 2] = n20 * vn0 + n21 * vn1 + n22 * vn2
+        a_e[k, 0] = n00 * an0 + n01 * an1 + n02 * an2
+        a_e[k, 1] = n10 * an0 + n11 * an1 + n12 * an2
+        a_e[k, 2] = n20 * an0 + n21 * an1 + n22 * an2
+
+        cp, sp = np.cos(e_[k, 0]), np.sin(e_[k, 0])
+        ct, st = np.cos(e_[k, 1]), np.sin(e_[k, 1])
+        cy, sy = np.cos(e_[k, 2]), np.sin(e_[k, 2])
+        b00, b01, b02 = ct * cy, -cp * sy + sp * st * cy, sp * sy + cp * st * cy
+        b10, b11, b12 = ct * sy, cp * cy + sp * st * sy, -sp * cy + cp * st * sy
+        b20, b21, b22 = -st, sp * ct, cp * ct
+        pd, td, yd = ed_[k, 0], ed_[k, 1], ed_[k, 2]
+        pdd, tdd, ydd = edd_[k, 0], edd_[k, 1], edd_[k, 2]
+        wn0 = pd - st * yd
+        wn1 = cp * td + sp * ct * yd
+        wn2 = -sp * td + cp * ct * yd
+        wdn0 = pdd - ct * td * yd - st * ydd
+        wdn1 = -sp * pd * td + cp * tdd + cp * pd * ct * yd - sp * st * td * yd + sp * ct * ydd
+        wdn2 = -cp * pd * td - sp * tdd - sp * pd * ct * yd - cp * st * td * yd + cp * ct * ydd
+        # omega_en resolved in b (C_b_n^T w_en), then the body rates
+        web0 = b00 * we0 + b10 * we1 + b20 * we2
+        web1 = b01 * we0 + b11 * we1 + b21 * we2
+        web2 = b02 * we0 + b12 * we1 + b22 * we2
+        om[k, 0] = web0 + wn0
+        om[k, 1] = web1 + wn1
+        om[k, 2] = web2 + wn2
+        # alpha = C_b_n^T wd_en + wd_nb - w_nb × w_en_b
+        al[k, 0] = b00 * wd0 + b10 * wd1 + b20 * wd2 + wdn0 - (wn1 * web2 - wn2 * web1)
+        al[k, 1] = b01 * wd0 + b11 * wd1 + b21 * wd2 + wdn1 - (wn2 * web0 - wn0 * web2)
+        al[k, 2] = b02 * wd0 + b12 * wd1 + b22 * wd2 + wdn2 - (wn0 * web1 - wn1 * web0)
+        # C_b_e = C_n_e C_b_n
+        C_b_e[k, 0, 0] = n00 * b00 + n01 * b10 + n02 * b20
+        C_b_e[k, 0, 1] = n00 * b01 + n01 * b11 + n02 * b21
+        C_b_e[k, 0, 2] = n00 * b02 + n01 * b12 + n02 * b22
+        C_b_e[k, 1, 0] = n10 * b00 + n11 * b10 + n12 * b20
+        C_b_e[k, 1, 1] = n10 * b01 + n11 * b11 + n12 * b21
+        C_b_e[k, 1, 2] = n10 * b02 + n11 * b12 + n12 * b22
+        C_b_e[k, 2, 0] = n20 * b00 + n21 * b10 + n22 * b20
+        C_b_e[k, 2, 1] = n20 * b01 + n21 * b11 + n22 * b21
+        C_b_e[k, 2, 2] = n20 * b02 + n21 * b12 + n22 * b22
 
 
 GeodeticFn = Callable[[Array], tuple[Triple, Triple, Triple, Triple]]
