@@ -155,7 +155,7 @@ def _geo_to_ecef(p: Any) -> tuple[Array, Array]:
 
 @dataclass
 class _PaperCarry:
-    chain: list[Array]  # memorised C_b1_e per junction
+    chain: Array  # memorised C_b1_e per junction (4, 3, 3)
     imu_C_e: Array
     imu_v_e: Array
     imu_r_e: Array
@@ -297,11 +297,11 @@ class Simulation:
         truth = (_pose_from_state(imu.take(end)), _pose_from_state(st.take(end)), ang.theta_rad[end])
         return true, *truth, (f_end[-1].copy(), w_end[-1].copy())
 
-    def _paper_chain(self, piece: Trajectory, t: Array, stream_t0: float, chain_carry: list[Array] | None) -> tuple[Any, Any, list[Array], Array, PlatformState]:
+    def _paper_chain(self, piece: Trajectory, t: Array, stream_t0: float, chain_carry: Array | None) -> tuple[Any, Any, Array, Array, PlatformState]:
         st = piece.state(t)
         ang = self._angles(t, st, piece, stream_t0)
         plat = geo_pose_from_state(st)
-        imu, _, carry = paper_chain(plat, ang.theta_rad, self.geometry, chain_carry, self.dt_s)
+        imu, carry = paper_chain(plat, ang.theta_rad, self.geometry, chain_carry, self.dt_s)
         return imu, plat, carry, ang.theta_rad, st
 
     def _paper_start(self, piece: Trajectory, t0: float, stream_t0: float) -> _PaperCarry:
@@ -326,10 +326,12 @@ class Simulation:
     def _check_finite(chunk: ImuChunk) -> None:
         for name, arr in (("specific force", chunk.true.f_ibI_bI), ("angular rate", chunk.true.omega_ibI_bI),
                           ("IMU position", chunk.imu.h_m)):
-            bad = ~np.all(np.isfinite(arr.reshape(len(chunk), -1)), axis=1)
-            if np.any(bad):
-                t = chunk.t_s[int(np.flatnonzero(bad)[0])]
-                raise InputError(f"{name} is not finite at t = {t:.6f} s (NaN or infinite truth in the source)")
+            finite = np.isfinite(arr)
+            if finite.all():
+                continue
+            bad = ~finite.reshape(len(chunk), -1).all(axis=1)
+            t = chunk.t_s[int(np.flatnonzero(bad)[0])]
+            raise InputError(f"{name} is not finite at t = {t:.6f} s (NaN or infinite truth in the source)")
 
 
 def simulate(source: str | TruthSource, **config_fields: Any) -> ImuChunk:

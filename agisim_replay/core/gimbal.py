@@ -4,7 +4,7 @@ Two modes:
 
 * ``exact``: the rigid-body chain on the continuous-time trajectory — each link carries the
   full ECEF state (position, velocity, acceleration, attitude, rate, angular acceleration)
-  using the joint angle and its analytic derivatives (:func:`transfer_state`).
+  using the joint angle and its analytic derivatives (:func:`exact_chain`).
 * ``paper``: eqs (1)–(8) exactly as written — LLA position through the Jacobian M_p, NED
   velocity through a backward-difference rate per junction (:func:`paper_chain`).
 """
@@ -18,100 +18,12 @@ import numpy as np
 from ..records import GimbalAngles, GimbalGeometry, PlatformState
 from . import earth
 from .earth import E2, R_0
-from .jit import kernel
-from .rotation import cross, mtv, mv, rot_axis
+from .jit import kernel, mat9, mul9
 
 Array = np.ndarray
 
 #: joint axis of each gimbal link (pan about z, tilt about y, roll about x)
 JOINT_AXES = (2, 1, 0)
-
-
-def _lever(C_b_e: Array, l: Array) -> Array:
-    """C_b_e @ l for a constant lever arm (3,), touching only its non-zero components."""
-    out = np.zeros(C_b_e.shape[:-1])
-    for k in np.flatnonzero(l):
-        out += C_b_e[:, :, k] * l[k]
-    return out
-
-
-def transfer_state(
-    s1: PlatformState, C_b2_b1: Array | None, omega_12_2: Array | None, alpha_12_2: Array | None,
-    l_b1b2_b1: Array, *, axis: int | None = None, cos_sin: tuple[Array, Array] | None = None,
-) -> PlatformState:
-    """State of frame b2 rigidly linked to b1 through a joint.
-
-    C_b2_b1 (N, 3, 3): b2 -> b1, with omega_12_2, alpha_12_2 (N, 3) the rate of b2 w.r.t. b1
-    and its derivative resolved in b2 (rad/s, rad/s²; None = zero). Or, for a joint about one
-    body axis (the fast, compiled path): C_b2_b1 None, ``axis`` and ``cos_sin`` = (cos, sin) of
-    the joint angle (N,), omega_12_2 and alpha_12_2 the joint rate and acceleration (N,).
-    l_b1b2_b1 (3,): lever arm b1 -> b2 origin in b1 (m).
-
-        r2 = r1 + C1 l;  v2 = v1 + C1 (w1 × l);  a2 = a1 + C1 (al1 × l + w1 × (w1 × l))
-        w2 = C^T w1 + w12;  al2 = C^T al1 - w12 × (C^T w1) + al12
-    """
-    l = np.asarray(l_b1b2_b1, dtype=float)
-    if C_b2_b1 is None:
-        assert axis is not None and cos_sin is not None
-        n = len(s1)
-        r2, v2, a2, w2, al2 = (np.empty((n, 3)) for _ in range(5))
-        C2 = np.empty((n, 3, 3))
-        zero = np.zeros(n)
-        th_d = zero if omega_12_2 is None else omega_12_2
-        th_dd = zero if alpha_12_2 is None else alpha_12_2
-        args = (s1.r_e, s1.v_e, s1.a_e, s1.C_b_e, s1.omega_eb_b, s1.alpha_eb_b, *cos_sin, th_d, th_dd)
-        _axis_link_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), l, int(axis), r2, v2, a2, C2, w2, al2)
-        return PlatformState(s1.t_s, r2, v2, a2, C2, w2, al2)
-    w1, al1 = s1.omega_eb_b, s1.alpha_eb_b
-    if np.any(l):
-        wl = cross(w1, l)
-        r2 = s1.r_e + _lever(s1.C_b_e, l)
-        v2 = s1.v_e + mv(s1.C_b_e, wl)
-        a2 = s1.a_e + mv(s1.C_b_e, cross(al1, l) + cross(w1, wl))
-    else:
-        r2, v2, a2 = s1.r_e, s1.v_e, s1.a_e
-    C2 = s1.C_b_e @ C_b2_b1
-    w1_in_2 = mtv(C_b2_b1, w1)
-    al1_in_2 = mtv(C_b2_b1, al1)
-    if omega_12_2 is None:
-        w2, al2 = w1_in_2, al1_in_2
-    else:
-        w2 = w1_in_2 + omega_12_2
-        al2 = al1_in_2 - cross(omega_12_2, w1_in_2) + (0.0 if alpha_12_2 is None else alpha_12_2)
-    return PlatformState(s1.t_s, r2, v2, a2, C2, w2, al2)
-
-
-@kernel
-def _axis_link_rows(r1, v1, a1, C1, w1, al1, c, s, th_d, th_dd, l, axis,
-                    r2, v2, a2, C2, w2, al2):  # pragma: no cover - compiled
-    """Row loop of :func:`transfer_state` for a joint about body axis ``axis``."""
-    i, j = (1, 2) if axis == 0 else ((2, 0) if axis == 1 else (0, 1))
-    lx, ly, lz = l[0], l[1], l[2]
-    for k in range(r1.shape[0]):
-        wx, wy, wz = w1[k, 0], w1[k, 1], w1[k, 2]
-        # w1 × l, then al1 × l + w1 × (w1 × l)
-        qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx
-        ux = al1[k, 1] * lz - al1[k, 2] * ly + wy * qz - wz * qy
-        uy = al1[k, 2] * lx - al1[k, 0] * lz + wz * qx - wx * qz
-        uz = al1[k, 0] * ly - al1[k, 1] * lx + wx * qy - wy * qx
-        for m in range(3):
-            r2[k, m] = r1[k, m] + (C1[k, m, 0] * lx + C1[k, m, 1] * ly + C1[k, m, 2] * lz)
-            v2[k, m] = v1[k, m] + (C1[k, m, 0] * qx + C1[k, m, 1] * qy + C1[k, m, 2] * qz)
-            a2[k, m] = a1[k, m] + (C1[k, m, 0] * ux + C1[k, m, 1] * uy + C1[k, m, 2] * uz)
-            ci, cj = C1[k, m, i], C1[k, m, j]
-            C2[k, m, axis] = C1[k, m, axis]
-            C2[k, m, i] = ci * c[k] + cj * s[k]
-            C2[k, m, j] = cj * c[k] - ci * s[k]
-        # rates of b1 resolved in b2 (R^T w), plus the joint's own
-        wi = c[k] * w1[k, i] + s[k] * w1[k, j]
-        wj = c[k] * w1[k, j] - s[k] * w1[k, i]
-        w2[k, axis] = w1[k, axis] + th_d[k]
-        w2[k, i] = wi
-        w2[k, j] = wj
-        # al2 = R^T al1 - theta_dot u × (R^T w1) + theta_ddot u
-        al2[k, axis] = al1[k, axis] + th_dd[k]
-        al2[k, i] = c[k] * al1[k, i] + s[k] * al1[k, j] + th_d[k] * wj
-        al2[k, j] = c[k] * al1[k, j] - s[k] * al1[k, i] - th_d[k] * wi
 
 
 def links(geometry: GimbalGeometry) -> list[tuple[int | None, Array]]:
@@ -124,21 +36,125 @@ def links(geometry: GimbalGeometry) -> list[tuple[int | None, Array]]:
     ]
 
 
+def _link_arrays(geometry: GimbalGeometry) -> tuple[Array, Array, bool]:
+    """Lever arms (4, 3) of the four links, the mounting C_bI_gR, and whether the mounting link
+    moves anything (an identity mounting at the roll origin makes b_I == g_R)."""
+    levers = np.ascontiguousarray([l for _, l in links(geometry)], dtype=float)
+    mount = not (not np.any(levers[3]) and np.array_equal(geometry.C_bI_gR, np.eye(3)))
+    return levers, np.ascontiguousarray(geometry.C_bI_gR, dtype=float), mount
+
+
+# ----------------------------------------------------------------------------- exact mode
+
+
 def exact_chain(platform: PlatformState, angles: GimbalAngles, geometry: GimbalGeometry) -> PlatformState:
-    """IMU body frame b_I state from the platform b_c state and the joint angles (exact mode)."""
-    s = platform
+    """IMU body frame b_I state from the platform b_c state and the joint angles (exact mode).
+
+    Per link b1 -> b2 with lever arm l (in b1) and joint rotation C = C_b2_b1 (about the joint
+    axis u by theta, or the fixed mounting):
+
+        r2 = r1 + C1 l;  v2 = v1 + C1 (w1 × l);  a2 = a1 + C1 (al1 × l + w1 × (w1 × l))
+        C2 = C1 C;  w2 = C^T w1 + theta' u;  al2 = C^T al1 - theta' u × (C^T w1) + theta'' u
+    """
     n = len(platform)
-    for j, (axis, l) in enumerate(links(geometry)):
-        if axis is None:
-            if not np.any(l) and np.array_equal(geometry.C_bI_gR, np.eye(3)):
-                continue  # identity mounting at the roll origin: b_I == g_R
-            C = np.broadcast_to(geometry.C_bI_gR, (n, 3, 3))
-            s = transfer_state(s, C, None, None, l)
-        else:
-            th = angles.theta_rad[:, j]
-            s = transfer_state(s, None, angles.theta_dot[:, j], angles.theta_ddot[:, j], l,
-                               axis=axis, cos_sin=(np.cos(th), np.sin(th)))
-    return s
+    levers, M, mount = _link_arrays(geometry)
+    r2, v2, a2, w2, al2 = (np.empty((n, 3)) for _ in range(5))
+    C2 = np.empty((n, 3, 3))
+    args = (platform.r_e, platform.v_e, platform.a_e, platform.C_b_e, platform.omega_eb_b, platform.alpha_eb_b,
+            angles.theta_rad, angles.theta_dot, angles.theta_ddot)
+    _exact_chain_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), levers, M, mount,
+                      r2, v2, a2, C2, w2, al2)
+    return PlatformState(platform.t_s, r2, v2, a2, C2, w2, al2)
+
+
+# A rigid frame's state in the kernels: a tuple (r, v, a, C row-major, w, al) of 24 floats
+# (values, not arrays: no allocation or reference counting per row).
+
+
+@kernel
+def _lever_arm(st, lx, ly, lz):  # pragma: no cover - compiled
+    """The state of the point at lever arm l (in the frame) rigidly attached to the frame."""
+    (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+     w0, w1, w2, b0, b1, b2) = st
+    if lx == 0.0 and ly == 0.0 and lz == 0.0:
+        return st
+    qx, qy, qz = w1 * lz - w2 * ly, w2 * lx - w0 * lz, w0 * ly - w1 * lx  # w × l
+    ux = b1 * lz - b2 * ly + w1 * qz - w2 * qy  # al × l + w × (w × l)
+    uy = b2 * lx - b0 * lz + w2 * qx - w0 * qz
+    uz = b0 * ly - b1 * lx + w0 * qy - w1 * qx
+    return (r0 + (c00 * lx + c01 * ly + c02 * lz), r1 + (c10 * lx + c11 * ly + c12 * lz),
+            r2 + (c20 * lx + c21 * ly + c22 * lz),
+            v0 + (c00 * qx + c01 * qy + c02 * qz), v1 + (c10 * qx + c11 * qy + c12 * qz),
+            v2 + (c20 * qx + c21 * qy + c22 * qz),
+            a0 + (c00 * ux + c01 * uy + c02 * uz), a1 + (c10 * ux + c11 * uy + c12 * uz),
+            a2 + (c20 * ux + c21 * uy + c22 * uz),
+            c00, c01, c02, c10, c11, c12, c20, c21, c22, w0, w1, w2, b0, b1, b2)
+
+
+@kernel
+def _joint(st, axis, c, s, d, dd):  # pragma: no cover - compiled
+    """Rotate the frame about its own axis (0 x, 1 y, 2 z) by an angle with cos c, sin s, rate
+    d and acceleration dd: C <- C R, w <- R^T w + d u, al <- R^T al - d u × (R^T w) + dd u."""
+    (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+     w0, w1, w2, b0, b1, b2) = st
+    if axis == 2:  # columns 0 and 1 mix
+        c00, c01 = c00 * c + c01 * s, c01 * c - c00 * s
+        c10, c11 = c10 * c + c11 * s, c11 * c - c10 * s
+        c20, c21 = c20 * c + c21 * s, c21 * c - c20 * s
+        w0, w1 = c * w0 + s * w1, c * w1 - s * w0
+        b0, b1 = c * b0 + s * b1 + d * w1, c * b1 - s * b0 - d * w0
+        w2 += d
+        b2 += dd
+    elif axis == 1:  # columns 2 and 0 mix
+        c02, c00 = c02 * c + c00 * s, c00 * c - c02 * s
+        c12, c10 = c12 * c + c10 * s, c10 * c - c12 * s
+        c22, c20 = c22 * c + c20 * s, c20 * c - c22 * s
+        w2, w0 = c * w2 + s * w0, c * w0 - s * w2
+        b2, b0 = c * b2 + s * b0 + d * w0, c * b0 - s * b2 - d * w2
+        w1 += d
+        b1 += dd
+    else:  # columns 1 and 2 mix
+        c01, c02 = c01 * c + c02 * s, c02 * c - c01 * s
+        c11, c12 = c11 * c + c12 * s, c12 * c - c11 * s
+        c21, c22 = c21 * c + c22 * s, c22 * c - c21 * s
+        w1, w2 = c * w1 + s * w2, c * w2 - s * w1
+        b1, b2 = c * b1 + s * b2 + d * w2, c * b2 - s * b1 - d * w1
+        w0 += d
+        b0 += dd
+    return (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+            w0, w1, w2, b0, b1, b2)
+
+
+@kernel
+def _mounting(st, M):  # pragma: no cover - compiled
+    """Fixed rotation M = C_b2_b1 (3, 3): C <- C M, w <- M^T w, al <- M^T al."""
+    (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
+     w0, w1, w2, b0, b1, b2) = st
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2],
+                                                    M[2, 0], M[2, 1], M[2, 2])
+    return (r0, r1, r2, v0, v1, v2, a0, a1, a2,
+            c00 * m00 + c01 * m10 + c02 * m20, c00 * m01 + c01 * m11 + c02 * m21, c00 * m02 + c01 * m12 + c02 * m22,
+            c10 * m00 + c11 * m10 + c12 * m20, c10 * m01 + c11 * m11 + c12 * m21, c10 * m02 + c11 * m12 + c12 * m22,
+            c20 * m00 + c21 * m10 + c22 * m20, c20 * m01 + c21 * m11 + c22 * m21, c20 * m02 + c21 * m12 + c22 * m22,
+            m00 * w0 + m10 * w1 + m20 * w2, m01 * w0 + m11 * w1 + m21 * w2, m02 * w0 + m12 * w1 + m22 * w2,
+            m00 * b0 + m10 * b1 + m20 * b2, m01 * b0 + m11 * b1 + m21 * b2, m02 * b0 + m12 * b1 + m22 * b2)
+
+
+@kernel
+def _exact_chain_rows(r1, v1, a1, C1, w1, al1, th, th_d, th_dd, levers, M, mount,
+                      r2, v2, a2, C2, w2, al2):  # pragma: no cover - compiled
+    for k in range(r1.shape[0]):
+        st = (r1[k, 0], r1[k, 1], r1[k, 2], v1[k, 0], v1[k, 1], v1[k, 2], a1[k, 0], a1[k, 1], a1[k, 2],
+              C1[k, 0, 0], C1[k, 0, 1], C1[k, 0, 2], C1[k, 1, 0], C1[k, 1, 1], C1[k, 1, 2],
+              C1[k, 2, 0], C1[k, 2, 1], C1[k, 2, 2], w1[k, 0], w1[k, 1], w1[k, 2], al1[k, 0], al1[k, 1], al1[k, 2])
+        for j in range(3):  # JOINT_AXES: pan about z, tilt about y, roll about x
+            st = _lever_arm(st, levers[j, 0], levers[j, 1], levers[j, 2])
+            st = _joint(st, 2 - j, np.cos(th[k, j]), np.sin(th[k, j]), th_d[k, j], th_dd[k, j])
+        if mount:
+            st = _mounting(_lever_arm(st, levers[3, 0], levers[3, 1], levers[3, 2]), M)
+        (r2[k, 0], r2[k, 1], r2[k, 2], v2[k, 0], v2[k, 1], v2[k, 2], a2[k, 0], a2[k, 1], a2[k, 2],
+         C2[k, 0, 0], C2[k, 0, 1], C2[k, 0, 2], C2[k, 1, 0], C2[k, 1, 1], C2[k, 1, 2],
+         C2[k, 2, 0], C2[k, 2, 1], C2[k, 2, 2], w2[k, 0], w2[k, 1], w2[k, 2], al2[k, 0], al2[k, 1], al2[k, 2]) = st
 
 
 # ----------------------------------------------------------------------------- paper mode
@@ -165,117 +181,113 @@ def geo_pose_from_state(s: PlatformState) -> GeoPose:
     return GeoPose(lat, lon, h, v_n, C_b_n, s.C_b_e)
 
 
-def paper_transfer(p1: GeoPose, C_b1_e_prev: Array, C_b2_b1: Array, l_b1b2_b1: Array, dt_s: float) -> GeoPose:
-    """Paper eqs (1)–(8) for one junction over consecutive grid samples.
+def paper_chain(
+    platform: GeoPose, angles_rad: Array, geometry: GimbalGeometry, carry: Array | None, dt_s: float
+) -> tuple[GeoPose, Array]:
+    """Paper eqs (1)–(8) over a chunk of consecutive grid samples, junction by junction.
 
-    ``C_b1_e_prev`` (3, 3) is the memorised CTM of the sample before the first (each later
-    sample memorises its predecessor's C_b1_e). eq (1) C2_n = C1_n C_b2_b1; eqs (5)–(8) the
-    rate omega_eb1_b1 from ΔC = C1_e^T C1_e_old (sc/sin(sc) scaling above sc = 2e-5, as
-    Groves); eqs (2)–(4) the LLA position through M_p; eq (3) v2_n = v1_n + C1_n (omega × l).
-    A zero lever arm moves neither position nor velocity, so the rate is not needed then.
+    Per junction b1 -> b2: eq (1) C2_n = C1_n C_b2_b1; eqs (5)–(8) the rate omega_eb1_b1 from
+    ΔC = C1_e^T C1_e_old, C1_e_old the previous sample's (sc/sin(sc) above sc = 2e-5, as
+    Groves); eqs (2)–(4) the LLA position through M_p; eq (3) v2_n = v1_n + C1_n (omega × l);
+    C2_e from the moved LLA. A zero lever arm moves neither position nor velocity (C2_e = C1_e C).
+
+    ``carry`` (4, 3, 3) holds each junction's C_b1_e of the previous sample (b_c, g_P, g_T,
+    g_R), or None at the start of a segment (the memorised CTM is then the current one: zero
+    rate at the first sample, as a fresh MATLAB run does). Returns the IMU pose and the new carry.
     """
-    l = np.asarray(l_b1b2_b1, dtype=float)
-    n = len(p1.lat_rad)
-    C2_n, C2_e = np.empty((n, 3, 3)), np.empty((n, 3, 3))
-    if not np.any(l):
-        _compose_rows(p1.C_b_n, p1.C_b_e, np.ascontiguousarray(C_b2_b1, dtype=float), C2_n, C2_e)
-        return GeoPose(p1.lat_rad, p1.lon_rad, p1.h_m, p1.v_n, C2_n, C2_e)
+    n = angles_rad.shape[0]
+    levers, M, mount = _link_arrays(geometry)
     lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
-    v_n = np.empty((n, 3))
-    args = (p1.lat_rad, p1.lon_rad, p1.h_m, p1.v_n, p1.C_b_n, p1.C_b_e, C_b1_e_prev, C_b2_b1)
-    _paper_transfer_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), l, float(dt_s),
-                         lat, lon, h, v_n, C2_n, C2_e)
-    return GeoPose(lat, lon, h, v_n, C2_n, C2_e)
+    v_n, C_n, C_e = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
+    new_carry = np.empty((4, 3, 3))
+    prev = np.zeros((4, 3, 3)) if carry is None else np.ascontiguousarray(carry, dtype=float)
+    args = (platform.lat_rad, platform.lon_rad, platform.h_m, platform.v_n, platform.C_b_n, platform.C_b_e, angles_rad)
+    _paper_chain_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), levers, M, mount, prev, carry is None,
+                      float(dt_s), lat, lon, h, v_n, C_n, C_e, new_carry)
+    return GeoPose(lat, lon, h, v_n, C_n, C_e), new_carry
 
 
 @kernel
-def _mat_mul_into(A, B, out):  # pragma: no cover - compiled
-    """out = A @ B for 3×3 arrays."""
-    for i in range(3):
-        a0, a1, a2 = A[i, 0], A[i, 1], A[i, 2]
-        for j in range(3):
-            out[i, j] = a0 * B[0, j] + a1 * B[1, j] + a2 * B[2, j]
+def _axis_rot9(axis, c, s):  # pragma: no cover - compiled
+    """Active rotation about body axis 0 (x), 1 (y) or 2 (z) by the angle with cos c, sin s."""
+    if axis == 2:
+        return (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+    if axis == 1:
+        return (c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+    return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 
 
 @kernel
-def _compose_rows(C1_n, C1_e, C12, C2_n, C2_e):  # pragma: no cover - compiled
-    """eq (1) for a junction without lever arm: C2_n = C1_n C12, C2_e = C1_e C12 per row."""
-    for k in range(C1_n.shape[0]):
-        _mat_mul_into(C1_n[k], C12[k], C2_n[k])
-        _mat_mul_into(C1_e[k], C12[k], C2_e[k])
+def _paper_junction(lat, lon, h, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s):  # pragma: no cover - compiled
+    """One junction on one sample's pose (LLA, NED velocity, C_b1_n and C_b1_e as 9-tuples);
+    C_old: this junction's memorised C_b1_e; Cl: C_b2_b1. Returns the pose of b2."""
+    C2n = mul9(Cn, Cl)  # eq (1)
+    if lx == 0.0 and ly == 0.0 and lz == 0.0:
+        return lat, lon, h, v0, v1, v2, C2n, mul9(Ce, Cl)
+    wx, wy, wz = dcm_pair_rate(Ce, C_old, dt_s, 2e-5)  # omega_eb1_b1, eqs (5)-(8)
+    n00, n01, n02, n10, n11, n12, n20, n21, n22 = Cn
+    sL = np.sin(lat)
+    d = 1.0 - E2 * sL * sL
+    R_E = R_0 / np.sqrt(d)
+    R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
+    lat2 = lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + h)  # eqs (2), (4): C_b1_n l through M_p
+    lon2 = lon + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + h) * np.cos(lat))
+    h2 = h - (n20 * lx + n21 * ly + n22 * lz)
+    qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # omega × l, eq (3)
+    v0 += n00 * qx + n01 * qy + n02 * qz
+    v1 += n10 * qx + n11 * qy + n12 * qz
+    v2 += n20 * qx + n21 * qy + n22 * qz
+    sl, cl, so, co = np.sin(lat2), np.cos(lat2), np.sin(lon2), np.cos(lon2)
+    C_n_e = (-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl)
+    return lat2, lon2, h2, v0, v1, v2, C2n, mul9(C_n_e, C2n)
+
+
+@kernel
+def _paper_chain_rows(lat1, lon1, h1, v1, Cn1, Ce1, th, levers, M, mount, prev, fresh, dt_s,
+                      lat, lon, h, v_n, C_n, C_e, new_carry):  # pragma: no cover - compiled
+    last = prev.copy()  # each junction's C_b1_e at the previous sample (4, 3, 3)
+    Mt = mat9(M.reshape(1, 3, 3), 0)
+    for k in range(lat1.shape[0]):
+        la, lo, hh = lat1[k], lon1[k], h1[k]
+        va, vb, vc = v1[k, 0], v1[k, 1], v1[k, 2]
+        Cn, Ce = mat9(Cn1, k), mat9(Ce1, k)
+        for j in range(4):
+            if j == 3 and not mount:
+                break  # identity mounting at the roll origin: b_I == g_R
+            if k == 0 and fresh:
+                C_old = Ce
+            else:
+                C_old = mat9(last, j)
+            (last[j, 0, 0], last[j, 0, 1], last[j, 0, 2], last[j, 1, 0], last[j, 1, 1], last[j, 1, 2],
+             last[j, 2, 0], last[j, 2, 1], last[j, 2, 2]) = Ce  # memorised for the next sample
+            # JOINT_AXES: pan about z, tilt about y, roll about x; then the mounting
+            R = _axis_rot9(2 - j, np.cos(th[k, j]), np.sin(th[k, j])) if j < 3 else Mt
+            la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(la, lo, hh, va, vb, vc, Cn, Ce, C_old, R,
+                                                             levers[j, 0], levers[j, 1], levers[j, 2], dt_s)
+        lat[k], lon[k], h[k], v_n[k, 0], v_n[k, 1], v_n[k, 2] = la, lo, hh, va, vb, vc
+        (C_n[k, 0, 0], C_n[k, 0, 1], C_n[k, 0, 2], C_n[k, 1, 0], C_n[k, 1, 1], C_n[k, 1, 2],
+         C_n[k, 2, 0], C_n[k, 2, 1], C_n[k, 2, 2]) = Cn
+        (C_e[k, 0, 0], C_e[k, 0, 1], C_e[k, 0, 2], C_e[k, 1, 0], C_e[k, 1, 1], C_e[k, 1, 2],
+         C_e[k, 2, 0], C_e[k, 2, 1], C_e[k, 2, 2]) = Ce
+    new_carry[:, :, :] = last
 
 
 @kernel
 def dcm_pair_rate(C_now, C_old, dt_s: float, threshold: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
-    """Average rate (rad/s) over ``dt_s`` from ΔC = C_now^T C_old (3, 3) each (paper eqs 5–8,
-    Groves' Kinematics_ECEF): the antisymmetric part of ΔC scaled by sc/sin(sc) where the
-    angle sc exceeds ``threshold``."""
-    d01 = C_now[0, 0] * C_old[0, 1] + C_now[1, 0] * C_old[1, 1] + C_now[2, 0] * C_old[2, 1]
-    d10 = C_now[0, 1] * C_old[0, 0] + C_now[1, 1] * C_old[1, 0] + C_now[2, 1] * C_old[2, 0]
-    d02 = C_now[0, 0] * C_old[0, 2] + C_now[1, 0] * C_old[1, 2] + C_now[2, 0] * C_old[2, 2]
-    d20 = C_now[0, 2] * C_old[0, 0] + C_now[1, 2] * C_old[1, 0] + C_now[2, 2] * C_old[2, 0]
-    d12 = C_now[0, 1] * C_old[0, 2] + C_now[1, 1] * C_old[1, 2] + C_now[2, 1] * C_old[2, 2]
-    d21 = C_now[0, 2] * C_old[0, 1] + C_now[1, 2] * C_old[1, 1] + C_now[2, 2] * C_old[2, 1]
-    tr = 0.0
-    for i in range(3):
-        tr += C_now[0, i] * C_old[0, i] + C_now[1, i] * C_old[1, i] + C_now[2, i] * C_old[2, i]
+    """Average rate (rad/s) over ``dt_s`` from ΔC = C_now^T C_old (row-major 9-tuples; paper
+    eqs 5–8, Groves' Kinematics_ECEF): the antisymmetric part of ΔC scaled by sc/sin(sc)
+    where the angle sc exceeds ``threshold``."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = C_now
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = C_old
+    d01 = a00 * b01 + a10 * b11 + a20 * b21
+    d10 = a01 * b00 + a11 * b10 + a21 * b20
+    d02 = a00 * b02 + a10 * b12 + a20 * b22
+    d20 = a02 * b00 + a12 * b10 + a22 * b20
+    d12 = a01 * b02 + a11 * b12 + a21 * b22
+    d21 = a02 * b01 + a12 * b11 + a22 * b21
+    tr = (a00 * b00 + a10 * b10 + a20 * b20) + (a01 * b01 + a11 * b11 + a21 * b21) + (a02 * b02 + a12 * b12 + a22 * b22)
     sc = np.arccos(min(max(0.5 * (tr - 1.0), -1.0), 1.0))
     scale = 0.5 / dt_s
     if sc > threshold:
         scale *= sc / np.sin(sc)
     return (d12 - d21) * scale, (d20 - d02) * scale, (d01 - d10) * scale
-
-
-@kernel
-def _paper_transfer_rows(lat1, lon1, h1, v1_n, C1_n, C1_e, C_prev, C12, l, dt_s,
-                         lat, lon, h, v_n, C2_n, C2_e):  # pragma: no cover - compiled
-    lx, ly, lz = l[0], l[1], l[2]
-    for k in range(lat1.shape[0]):
-        _mat_mul_into(C1_n[k], C12[k], C2_n[k])  # eq (1)
-        wx, wy, wz = dcm_pair_rate(C1_e[k], C1_e[k - 1] if k > 0 else C_prev, dt_s, 2e-5)
-        sL = np.sin(lat1[k])
-        d = 1.0 - E2 * sL * sL
-        R_E = R_0 / np.sqrt(d)
-        R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
-        dn0 = C1_n[k, 0, 0] * lx + C1_n[k, 0, 1] * ly + C1_n[k, 0, 2] * lz  # C_b1_n l
-        dn1 = C1_n[k, 1, 0] * lx + C1_n[k, 1, 1] * ly + C1_n[k, 1, 2] * lz
-        dn2 = C1_n[k, 2, 0] * lx + C1_n[k, 2, 1] * ly + C1_n[k, 2, 2] * lz
-        lat[k] = lat1[k] + dn0 / (R_N + h1[k])  # eqs (2), (4)
-        lon[k] = lon1[k] + dn1 / ((R_E + h1[k]) * np.cos(lat1[k]))
-        h[k] = h1[k] - dn2
-        qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # omega × l
-        for m in range(3):  # eq (3)
-            v_n[k, m] = v1_n[k, m] + (C1_n[k, m, 0] * qx + C1_n[k, m, 1] * qy + C1_n[k, m, 2] * qz)
-        sl, cl, so, co = np.sin(lat[k]), np.cos(lat[k]), np.sin(lon[k]), np.cos(lon[k])
-        for m, u in enumerate(((-sl * co, -so, -cl * co), (-sl * so, co, -cl * so), (cl, 0.0, -sl))):
-            for j in range(3):  # C2_e = C_n_e(lat, lon) C2_n, row m of C_n_e is u
-                C2_e[k, m, j] = u[0] * C2_n[k, 0, j] + u[1] * C2_n[k, 1, j] + u[2] * C2_n[k, 2, j]
-
-
-def paper_chain(
-    platform: GeoPose, angles_rad: Array, geometry: GimbalGeometry, carry: list[Array] | None, dt_s: float
-) -> tuple[GeoPose, list[GeoPose], list[Array]]:
-    """Paper-mode chain over a chunk of consecutive grid samples.
-
-    ``carry`` is the list of the four C_b1_e of the previous sample (b_c, g_P, g_T, g_R), or
-    None at the start of a segment (the memorised CTM is then the current one: zero rate at the
-    first sample, as a fresh MATLAB run does). Returns the IMU pose, the pose of every frame
-    (b_c, g_P, g_T, g_R, b_I) and the new carry.
-    """
-    n = angles_rad.shape[0]
-    p = platform
-    frames = [p]
-    new_carry: list[Array] = []
-    for j, (axis, l) in enumerate(links(geometry)):
-        prev = p.C_b_e[0] if carry is None else carry[j]
-        new_carry.append(p.C_b_e[-1].copy())
-        if axis is None:
-            if not np.any(l) and np.array_equal(geometry.C_bI_gR, np.eye(3)):
-                frames.append(p)  # identity mounting at the roll origin: b_I == g_R
-                continue
-            C = np.broadcast_to(geometry.C_bI_gR, (n, 3, 3))
-        else:
-            C = rot_axis(axis, angles_rad[:, j])
-        p = paper_transfer(p, prev, C, l, dt_s)
-        frames.append(p)
-    return p, frames, new_carry

@@ -13,7 +13,7 @@ import numpy as np
 from ..records import PlatformState
 from .earth import OMEGA_IE, gravity_row
 from .gimbal import dcm_pair_rate
-from .jit import kernel
+from .jit import kernel, mat9
 
 Array = np.ndarray
 
@@ -76,15 +76,13 @@ def paper_kinematics(
 def _paper_kinematics_rows(C, v, r, C_old, v_old, r_old, dt_s, f, w):  # pragma: no cover - compiled
     a_ie = OMEGA_IE * dt_s
     ce, se = np.cos(a_ie), np.sin(a_ie)
-    Ce = np.empty((3, 3))  # eq (9): C_Earth, then C_Earth C_old per row
     M = np.empty((3, 3))  # ave_C, eqs (13)-(16)
     for k in range(C.shape[0]):
         Co = C_old[k]
-        for j in range(3):
-            Ce[0, j] = ce * Co[0, j] + se * Co[1, j]
-            Ce[1, j] = -se * Co[0, j] + ce * Co[1, j]
-            Ce[2, j] = Co[2, j]
-        ax, ay, az = dcm_pair_rate(C[k], Ce, 1.0, 2e-5)  # eq (10): alpha_ib_b (rad)
+        Ce = (ce * Co[0, 0] + se * Co[1, 0], ce * Co[0, 1] + se * Co[1, 1], ce * Co[0, 2] + se * Co[1, 2],  # eq (9)
+              -se * Co[0, 0] + ce * Co[1, 0], -se * Co[0, 1] + ce * Co[1, 1], -se * Co[0, 2] + ce * Co[1, 2],
+              Co[2, 0], Co[2, 1], Co[2, 2])
+        ax, ay, az = dcm_pair_rate(mat9(C, k), Ce, 1.0, 2e-5)  # eq (10): alpha_ib_b (rad)
         w[k, 0], w[k, 1], w[k, 2] = ax / dt_s, ay / dt_s, az / dt_s
         gx, gy, gz = gravity_row(r_old[k, 0], r_old[k, 1], r_old[k, 2])
         fx = (v[k, 0] - v_old[k, 0]) / dt_s - gx - 2.0 * OMEGA_IE * v_old[k, 1]  # eq (11)
