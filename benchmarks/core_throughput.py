@@ -3,6 +3,10 @@ paper-table2 errors, to null:, in both kinematics modes. Prints samples/s (wall 
 peak RSS. Targets (issue 2): paper >= 1 000 000 samples/s, exact >= 500 000 samples/s on one
 core, peak memory < 1 GB whatever the duration.
 
+The core's kernels are compiled by numba on first use and cached on disk; a 1 s run of each
+mode first loads (or, on a fresh install, compiles) them, and that one-off time is printed
+separately from the throughput.
+
 Usage: python benchmarks/core_throughput.py [--duration S] [--rate HZ] [--chunk S]
 """
 
@@ -22,6 +26,10 @@ def main() -> None:
     ap.add_argument("--chunk", type=float, default=RunConfig.chunk_s)
     args = ap.parse_args()
     for mode in ("paper", "exact"):
+        w0 = time.perf_counter()
+        run(RunConfig(source="synthetic:turn?duration=1", outputs=["null:"], imu_rate_hz=args.rate,
+                      kinematics=mode, gimbal="sine", imu="paper-table2", quiet=True))
+        print(f"{mode:6s} first call {time.perf_counter() - w0:.2f} s (loads the compiled kernels; compiles them on a fresh install)")
         cfg = RunConfig(source=f"synthetic:turn?duration={args.duration:g}", outputs=["null:"],
                         imu_rate_hz=args.rate, kinematics=mode, gimbal="sine", imu="paper-table2",
                         chunk_s=args.chunk, quiet=True)

@@ -245,31 +245,43 @@ def _paper_junction(lat, lon, h, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s
 @kernel
 def _paper_chain_rows(lat1, lon1, h1, v1, Cn1, Ce1, th, levers, M, mount, prev, fresh, dt_s,
                       lat, lon, h, v_n, C_n, C_e, new_carry):  # pragma: no cover - compiled
-    last = prev.copy()  # each junction's C_b1_e at the previous sample (4, 3, 3)
+    # each junction's C_b1_e at the previous sample (the memorised CTMs), carried as tuples
+    m0, m1, m2, m3 = mat9(prev, 0), mat9(prev, 1), mat9(prev, 2), mat9(prev, 3)
     Mt = mat9(M.reshape(1, 3, 3), 0)
+    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
     for k in range(lat1.shape[0]):
         la, lo, hh = lat1[k], lon1[k], h1[k]
         va, vb, vc = v1[k, 0], v1[k, 1], v1[k, 2]
         Cn, Ce = mat9(Cn1, k), mat9(Ce1, k)
-        for j in range(4):
-            if j == 3 and not mount:
-                break  # identity mounting at the roll origin: b_I == g_R
+        if k == 0 and fresh:
+            m0 = Ce
+        old, m0 = m0, Ce  # pan (about z)
+        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
+            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(2, np.cos(th[k, 0]), np.sin(th[k, 0])), l0[0], l0[1], l0[2], dt_s)
+        if k == 0 and fresh:
+            m1 = Ce
+        old, m1 = m1, Ce  # tilt (about y)
+        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
+            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(1, np.cos(th[k, 1]), np.sin(th[k, 1])), l1[0], l1[1], l1[2], dt_s)
+        if k == 0 and fresh:
+            m2 = Ce
+        old, m2 = m2, Ce  # roll (about x)
+        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
+            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(0, np.cos(th[k, 2]), np.sin(th[k, 2])), l2[0], l2[1], l2[2], dt_s)
+        if mount:  # else identity mounting at the roll origin: b_I == g_R
             if k == 0 and fresh:
-                C_old = Ce
-            else:
-                C_old = mat9(last, j)
-            (last[j, 0, 0], last[j, 0, 1], last[j, 0, 2], last[j, 1, 0], last[j, 1, 1], last[j, 1, 2],
-             last[j, 2, 0], last[j, 2, 1], last[j, 2, 2]) = Ce  # memorised for the next sample
-            # JOINT_AXES: pan about z, tilt about y, roll about x; then the mounting
-            R = _axis_rot9(2 - j, np.cos(th[k, j]), np.sin(th[k, j])) if j < 3 else Mt
-            la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(la, lo, hh, va, vb, vc, Cn, Ce, C_old, R,
-                                                             levers[j, 0], levers[j, 1], levers[j, 2], dt_s)
+                m3 = Ce
+            old, m3 = m3, Ce
+            la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(la, lo, hh, va, vb, vc, Cn, Ce, old, Mt,
+                                                             l3[0], l3[1], l3[2], dt_s)
         lat[k], lon[k], h[k], v_n[k, 0], v_n[k, 1], v_n[k, 2] = la, lo, hh, va, vb, vc
         (C_n[k, 0, 0], C_n[k, 0, 1], C_n[k, 0, 2], C_n[k, 1, 0], C_n[k, 1, 1], C_n[k, 1, 2],
          C_n[k, 2, 0], C_n[k, 2, 1], C_n[k, 2, 2]) = Cn
         (C_e[k, 0, 0], C_e[k, 0, 1], C_e[k, 0, 2], C_e[k, 1, 0], C_e[k, 1, 1], C_e[k, 1, 2],
          C_e[k, 2, 0], C_e[k, 2, 1], C_e[k, 2, 2]) = Ce
-    new_carry[:, :, :] = last
+    for j, m in enumerate((m0, m1, m2, m3)):
+        (new_carry[j, 0, 0], new_carry[j, 0, 1], new_carry[j, 0, 2], new_carry[j, 1, 0], new_carry[j, 1, 1],
+         new_carry[j, 1, 2], new_carry[j, 2, 0], new_carry[j, 2, 1], new_carry[j, 2, 2]) = m
 
 
 @kernel
