@@ -93,36 +93,21 @@ def _lever_arm(st, lx, ly, lz):  # pragma: no cover - compiled
 
 @kernel
 def _joint(st, axis, c, s, d, dd):  # pragma: no cover - compiled
-    """Rotate the frame about its own axis (0 x, 1 y, 2 z) by an angle with cos c, sin s, rate
-    d and acceleration dd: C <- C R, w <- R^T w + d u, al <- R^T al - d u × (R^T w) + dd u."""
+    """Rotate the frame about its own axis u (0 x, 1 y, 2 z) by an angle with cos c, sin s,
+    rate d and acceleration dd: C <- C R, w <- R^T w + d u, al <- R^T al - d u × (R^T w) + dd u."""
     (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
      w0, w1, w2, b0, b1, b2) = st
-    if axis == 2:  # columns 0 and 1 mix
-        c00, c01 = c00 * c + c01 * s, c01 * c - c00 * s
-        c10, c11 = c10 * c + c11 * s, c11 * c - c10 * s
-        c20, c21 = c20 * c + c21 * s, c21 * c - c20 * s
-        w0, w1 = c * w0 + s * w1, c * w1 - s * w0
-        b0, b1 = c * b0 + s * b1 + d * w1, c * b1 - s * b0 - d * w0
-        w2 += d
-        b2 += dd
-    elif axis == 1:  # columns 2 and 0 mix
-        c02, c00 = c02 * c + c00 * s, c00 * c - c02 * s
-        c12, c10 = c12 * c + c10 * s, c10 * c - c12 * s
-        c22, c20 = c22 * c + c20 * s, c20 * c - c22 * s
-        w2, w0 = c * w2 + s * w0, c * w0 - s * w2
-        b2, b0 = c * b2 + s * b0 + d * w0, c * b0 - s * b2 - d * w2
-        w1 += d
-        b1 += dd
-    else:  # columns 1 and 2 mix
-        c01, c02 = c01 * c + c02 * s, c02 * c - c01 * s
-        c11, c12 = c11 * c + c12 * s, c12 * c - c11 * s
-        c21, c22 = c21 * c + c22 * s, c22 * c - c21 * s
-        w1, w2 = c * w1 + s * w2, c * w2 - s * w1
-        b1, b2 = c * b1 + s * b2 + d * w2, c * b2 - s * b1 - d * w1
-        w0 += d
-        b0 += dd
-    return (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
-            w0, w1, w2, b0, b1, b2)
+    R = _axis_rot9(axis, c, s)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = R
+    C = mul9((c00, c01, c02, c10, c11, c12, c20, c21, c22), R)
+    x0, x1, x2 = m00 * w0 + m10 * w1 + m20 * w2, m01 * w0 + m11 * w1 + m21 * w2, m02 * w0 + m12 * w1 + m22 * w2
+    y0, y1, y2 = m00 * b0 + m10 * b1 + m20 * b2, m01 * b0 + m11 * b1 + m21 * b2, m02 * b0 + m12 * b1 + m22 * b2
+    u0, u1, u2 = (1.0 if axis == 0 else 0.0), (1.0 if axis == 1 else 0.0), (1.0 if axis == 2 else 0.0)
+    return (r0, r1, r2, v0, v1, v2, a0, a1, a2, *C,
+            x0 + d * u0, x1 + d * u1, x2 + d * u2,
+            y0 - d * (u1 * x2 - u2 * x1) + dd * u0,
+            y1 - d * (u2 * x0 - u0 * x2) + dd * u1,
+            y2 - d * (u0 * x1 - u1 * x0) + dd * u2)
 
 
 @kernel
