@@ -19,7 +19,10 @@ import numba
 def kernel(fn: Callable[..., Any]) -> Any:
     """Compile ``fn`` (loops over rows, scalar locals) with the project's flags. Kernels are
     private to their stage module; the typed public function around each one checks shapes."""
-    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)
+    try:
+        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)
+    except RuntimeError:  # no writable cache location (read-only install, no home): compile per process
+        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
 
 
 @kernel
