@@ -142,6 +142,11 @@ def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], 
             "paper_rmse": PAPER_TABLE4[key],
             "ratio_to_paper": {k: float(m / PAPER_TABLE4[key][k])
                                for k, m in zip(RMSE_KEYS, mean, strict=True)},
+            # where the paper's single run falls among our seeds (% of seeds below it): a
+            # published value between ~5 and ~95 is an ordinary draw of this simulation
+            "paper_percentile": {k: float(100.0 * np.mean((arr[:, i] < PAPER_TABLE4[key][k])
+                                                          + 0.5 * (arr[:, i] == PAPER_TABLE4[key][k])))
+                                 for i, k in enumerate(RMSE_KEYS)},
         }
     summary["settings"] = _settings(args, gcfg, fcfg, seeds)
     summary["span_s"] = spans
@@ -164,6 +169,7 @@ def table(summary: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         rows.append([lab, f"ours ({n} seed{'s' if n > 1 else ''})"] + ours)
         rows.append([lab, "paper"] + [f"{PAPER_TABLE4[key][k] * _UNITS[k][1]:.3f}"
                                       for k in RMSE_KEYS])
+        rows.append([lab, "paper's percentile"] + [f"{res['paper_percentile'][k]:.0f} %" for k in RMSE_KEYS])
     return headers, rows
 
 

@@ -41,6 +41,10 @@ def test_json_and_report(tmp_path, capsys):
         for k in RMSE_KEYS:
             assert rm[k] == pytest.approx(np.mean([r[k] for r in res[case]["rmse_per_seed"]]))
         assert res[case]["rmse_sd"]["pos_n_m"] >= 0
+        # the paper's value ranked among the seeds: % of seeds below it
+        for k in RMSE_KEYS:
+            below = np.mean([r[k] < res[case]["paper_rmse"][k] for r in res[case]["rmse_per_seed"]])
+            assert res[case]["paper_percentile"][k] == pytest.approx(100 * below)
     assert res["settings"]["seeds"] == [0, 1]
     assert res["settings"]["gnss"]["rate_hz"] == 2.0
     assert res["settings"]["filter"]["pos_meas_sd_m"] == 2.5
@@ -65,7 +69,7 @@ def test_text_table_is_deterministic(capsys):
     assert capsys.readouterr().out == first
     lines = first.splitlines()
     assert lines[0].startswith("Table 4")
-    assert sum(line.startswith(("OFF", "ON")) for line in lines) == 4   # ours + paper, each
+    assert sum(line.startswith(("OFF", "ON")) for line in lines) == 6   # ours, paper, percentile, each
 
 
 def test_existing_report_refused(tmp_path, capsys):
