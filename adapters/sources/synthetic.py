@@ -22,6 +22,7 @@ from urllib.parse import parse_qsl
 import numpy as np
 
 from ...core import earth
+from ...core.jit import kernel
 from ...core.trajectory import GeodeticTrajectory
 from ...errors import UsageError
 from ...plugins import Segment, TruthSource
@@ -80,31 +81,38 @@ class SyntheticSource(TruthSource):
         psi0 = math.radians(p["heading"])
         R_N0, R_E0 = earth.radii(L0)
         kN, kE = 1.0 / (R_N0 + h0), 1.0 / ((R_E0 + h0) * math.cos(L0))
-        psi = psi0 + w * t
-        s_psi, c_psi = np.sin(psi), np.cos(psi)  # once each: this runs at every evaluation
-        if w != 0.0:
-            N = V / w * (s_psi - math.sin(psi0))
-            E = V / w * (math.cos(psi0) - c_psi)
-        else:
-            N, E = V * t * math.cos(psi0), V * t * math.sin(psi0)
-        Nd, Ed = V * c_psi, V * s_psi
-        Ndd, Edd = -V * w * s_psi, V * w * c_psi
-        z = np.zeros_like(t)
-        lat = (L0 + kN * N, kN * Nd, kN * Ndd)
-        lon = (lam0 + kE * E, kE * Ed, kE * Edd)
-        h = (h0 + p["climb"] * t, np.full_like(t, p["climb"]), z)
-        rpy = np.empty((len(t), 3))
         if V > 0:
-            g = 9.80665
-            rpy[:, 0] = math.radians(p["bank"]) if math.isfinite(p["bank"]) else math.atan2(V * w, g)
-            rpy[:, 1] = math.atan2(p["climb"], V)
+            bank = math.radians(p["bank"]) if math.isfinite(p["bank"]) else math.atan2(V * w, 9.80665)
+            roll, pitch = bank, math.atan2(p["climb"], V)
         else:
-            rpy[:, 0], rpy[:, 1] = math.radians(p["roll"]), math.radians(p["pitch"])
-        rpy[:, 2] = psi
-        rpy_d = np.zeros((len(t), 3))
-        rpy_d[:, 2] = w
-        return lat, lon, h, (rpy, rpy_d, np.zeros_like(rpy))
+            roll, pitch = math.radians(p["roll"]), math.radians(p["pitch"])
+        t = np.ascontiguousarray(t, dtype=float)
+        geo = np.empty((9, len(t)))
+        rpy = np.empty((3, len(t), 3))
+        _motion_rows(t, L0, lam0, h0, V, w, psi0, kN, kE, p["climb"], roll, pitch, geo, rpy)
+        return (geo[0], geo[1], geo[2]), (geo[3], geo[4], geo[5]), (geo[6], geo[7], geo[8]), (rpy[0], rpy[1], rpy[2])
 
     def segments(self) -> Iterator[Segment]:
         traj = GeodeticTrajectory(self._fn, 0.0, self.params["duration"])
         yield Segment(int(self.params["epoch_ns"]), iter([traj]), f"synthetic:{self.motion}")
+
+
+@kernel
+def _motion_rows(t, L0, lam0, h0, V, w, psi0, kN, kE, climb, roll, pitch, geo, rpy):  # pragma: no cover - compiled
+    """Rows of the analytic motion: heading psi0 + w t at speed V (a circle of radius V/w, or a
+    straight line for w = 0) climbing at ``climb``; geo = (lat, lat', lat'', lon, lon', lon'',
+    h, h', h''), rpy = (angles, rates, accelerations) with constant roll and pitch."""
+    s0, c0 = np.sin(psi0), np.cos(psi0)
+    for k in range(t.shape[0]):
+        psi = psi0 + w * t[k]
+        sp, cp = np.sin(psi), np.cos(psi)
+        if w != 0.0:
+            N, E = V / w * (sp - s0), V / w * (c0 - cp)
+        else:
+            N, E = V * t[k] * c0, V * t[k] * s0
+        geo[0, k], geo[1, k], geo[2, k] = L0 + kN * N, kN * (V * cp), kN * (-V * w * sp)
+        geo[3, k], geo[4, k], geo[5, k] = lam0 + kE * E, kE * (V * sp), kE * (V * w * cp)
+        geo[6, k], geo[7, k], geo[8, k] = h0 + climb * t[k], climb, 0.0
+        rpy[0, k, 0], rpy[0, k, 1], rpy[0, k, 2] = roll, pitch, psi
+        rpy[1, k, 0], rpy[1, k, 1], rpy[1, k, 2] = 0.0, 0.0, w
+        rpy[2, k, 0], rpy[2, k, 1], rpy[2, k, 2] = 0.0, 0.0, 0.0

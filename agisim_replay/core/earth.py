@@ -77,21 +77,19 @@ def heikkinen_row(x: float, y: float, z: float) -> tuple[float, float, float]:  
 
 
 @kernel
-def _geodetic_rows(r, lat, lon, h):  # pragma: no cover - compiled
+def _geodetic_rows(r, num, p, h):  # pragma: no cover - compiled
     for k in range(r.shape[0]):
-        h[k], num, p = heikkinen_row(r[k, 0], r[k, 1], r[k, 2])
-        lat[k] = np.arctan2(num, p)
-        lon[k] = np.arctan2(r[k, 1], r[k, 0])
+        h[k], num[k], p[k] = heikkinen_row(r[k, 0], r[k, 1], r[k, 2])
 
 
 def ecef_to_geodetic(r_e: Array) -> tuple[Array, Array, Array]:
     """r_e (..., 3) m -> (lat_rad, lon_rad, h_m), closed form (Heikkinen), sub-mm accurate."""
     r = np.asarray(r_e, dtype=float)
     flat = np.ascontiguousarray(r.reshape(-1, 3))
-    out = np.empty((3, flat.shape[0]))
-    _geodetic_rows(flat, out[0], out[1], out[2])
-    lat, lon, h = (x.reshape(r.shape[:-1]) for x in out)
-    return lat, lon, h
+    num, p, h = np.empty((3, flat.shape[0]))
+    _geodetic_rows(flat, num, p, h)
+    shape = r.shape[:-1]
+    return (np.arctan2(num, p).reshape(shape), np.arctan2(flat[:, 1], flat[:, 0]).reshape(shape), h.reshape(shape))
 
 
 def _C_n_e_from_trig(sl: Array, cl: Array, so: Array, co: Array) -> Array:
@@ -155,19 +153,20 @@ def ned_pose(r_e: Array, v_e: Array, C_b_e: Array) -> tuple[Array, Array, Array,
     """
     r, v, C = (np.ascontiguousarray(x, dtype=float) for x in (r_e, v_e, C_b_e))
     n = r.shape[0]
-    lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
+    num, p, h = np.empty(n), np.empty(n), np.empty(n)
     v_n, C_b_n = np.empty((n, 3)), np.empty((n, 3, 3))
-    _ned_pose_rows(r, v, C, lat, lon, h, v_n, C_b_n)
-    return lat, lon, h, v_n, C_b_n
+    _ned_pose_rows(r, v, C, num, p, h, v_n, C_b_n)
+    # numpy's arctan2 is vectorised (SIMD), several times faster than a scalar call per row
+    return np.arctan2(num, p), np.arctan2(r[:, 1], r[:, 0]), h, v_n, C_b_n
 
 
 @kernel
-def _ned_pose_rows(r, v, C, lat, lon, h, v_n, C_b_n):  # pragma: no cover - compiled
+def _ned_pose_rows(r, v, C, num_, p_, h, v_n, C_b_n):  # pragma: no cover - compiled
+    """Per row: h, and tan(lat) = num / p; v_n and C_b_n in the NED frame at that point."""
     for k in range(r.shape[0]):
         x, y = r[k, 0], r[k, 1]
         h[k], num, p = heikkinen_row(x, y, r[k, 2])
-        lat[k] = np.arctan2(num, p)
-        lon[k] = np.arctan2(y, x)
+        num_[k], p_[k] = num, p
         hyp = np.sqrt(num * num + p * p)
         safe_hyp = hyp if hyp > 0 else 1.0
         sl, cl = num / safe_hyp, p / safe_hyp

@@ -54,7 +54,17 @@ def interior_node_times(t_end_s: Array, dt_s: float) -> Array:
 
 def integrate_lobatto(start: Array, interior: Array, end: Array, dt_s: float) -> Array:
     """∫ over each interval from values at its start (N, 3), interior nodes (N, 2, 3), end (N, 3)."""
-    return dt_s * (LOB_W[0] * start + LOB_W[1] * interior[:, 0] + LOB_W[2] * interior[:, 1] + LOB_W[3] * end) / 2.0
+    out = np.empty(np.shape(start))
+    _lobatto_rows(*(np.ascontiguousarray(x, dtype=float) for x in (start, interior, end)), float(dt_s), LOB_W, out)
+    return out
+
+
+@kernel
+def _lobatto_rows(start, interior, end, dt_s, wt, out):  # pragma: no cover - compiled
+    for k in range(start.shape[0]):
+        for m in range(3):
+            out[k, m] = dt_s * (wt[0] * start[k, m] + wt[1] * interior[k, 0, m] + wt[2] * interior[k, 1, m]
+                                + wt[3] * end[k, m]) / 2.0
 
 
 def paper_kinematics(
