@@ -43,7 +43,8 @@ class PlatformState:
 
     def take(self, idx: Any) -> PlatformState:
         """Rows ``idx`` of every field (a slice, an index array or a boolean mask)."""
-        return PlatformState(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+        return PlatformState(self.t_s[idx], self.r_e[idx], self.v_e[idx], self.a_e[idx], self.C_b_e[idx],
+                             self.omega_eb_b[idx], self.alpha_eb_b[idx])
 
 
 @dataclass(frozen=True)

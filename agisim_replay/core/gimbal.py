@@ -24,6 +24,7 @@ Array = np.ndarray
 
 #: joint axis of each gimbal link (pan about z, tilt about y, roll about x)
 JOINT_AXES = (2, 1, 0)
+_EYE = np.eye(3)
 
 
 def links(geometry: GimbalGeometry) -> list[tuple[int | None, Array]]:
@@ -39,9 +40,10 @@ def links(geometry: GimbalGeometry) -> list[tuple[int | None, Array]]:
 def _link_arrays(geometry: GimbalGeometry) -> tuple[Array, Array, bool]:
     """Lever arms (4, 3) of the four links, the mounting C_bI_gR, and whether the mounting link
     moves anything (an identity mounting at the roll origin makes b_I == g_R)."""
-    levers = np.ascontiguousarray([l for _, l in links(geometry)], dtype=float)
-    mount = not (not np.any(levers[3]) and np.array_equal(geometry.C_bI_gR, np.eye(3)))
-    return levers, np.ascontiguousarray(geometry.C_bI_gR, dtype=float), mount
+    levers = np.array([l for _, l in links(geometry)], dtype=float)
+    M = np.ascontiguousarray(geometry.C_bI_gR, dtype=float)
+    mount = bool(levers[3].any() or (M != _EYE).any())
+    return levers, M, mount
 
 
 # ----------------------------------------------------------------------------- exact mode

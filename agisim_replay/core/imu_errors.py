@@ -15,12 +15,13 @@ chunked run performs exactly the additions of a one-shot run.
 
 Random numbers: each process draws from its own ``SeedSequence(seed, spawn_key=(k,))``
 with a fixed k per process (:data:`PROCESS_KEYS`), so adding a process never shifts the
-others, and the carry holds each generator's state, so chunked draws equal one-shot draws.
+others, and the carry holds each generator, so chunked draws equal one-shot draws.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -124,7 +125,7 @@ class ImuErrorModel:
     b_a: Array
     b_g: Array
 
-    @property
+    @cached_property
     def is_error_free(self) -> bool:
         p = self.params
         return not (
@@ -133,6 +134,21 @@ class ImuErrorModel:
                                                   "accel_rw", "gyro_rrw", "accel_lsb_mps2", "gyro_lsb_rps"))
             or np.any(np.isfinite(p.accel_range_mps2)) or np.any(np.isfinite(p.gyro_range_rps))
         )
+
+    @cached_property
+    def active(self) -> frozenset[str]:
+        """The random processes that draw (non-zero parameters)."""
+        p = self.params
+        sd = {"accel_gm": p.accel_bi_sd, "gyro_gm": p.gyro_bi_sd, "accel_rw": p.accel_rw, "gyro_rw": p.gyro_rrw,
+              "accel_white": p.accel_vrw, "gyro_white": p.gyro_arw}
+        return frozenset(k for k, v in sd.items() if np.any(v))
+
+    @cached_property
+    def sensor_matrices(self) -> tuple[Array, Array, Array, Array, Array]:
+        """(I + M_a, I + M_g, G_g, accelerometer range (3,), gyro range (3,)) as the kernel takes them."""
+        p = self.params
+        return (np.eye(3) + self.M_a, np.eye(3) + self.M_g, np.ascontiguousarray(self.G_g, dtype=float),
+                np.broadcast_to(p.accel_range_mps2, 3).astype(float), np.broadcast_to(p.gyro_range_rps, 3).astype(float))
 
 
 def _rng(seed: int, process: str) -> np.random.Generator:
@@ -157,9 +173,11 @@ def build_model(params: ImuErrorParams, seed: int) -> ImuErrorModel:
 
 @dataclass
 class ErrorCarry:
-    """State between chunks: generator states, Gauss–Markov and random-walk biases, quantiser residuals."""
+    """State between chunks: the random generators, Gauss–Markov and random-walk biases,
+    quantiser residuals. The generators advance in place as a chunk draws from them, so a
+    carry is used once: pass the carry that :func:`apply_errors` returns to the next chunk."""
 
-    rng_state: dict[str, Any]
+    rngs: dict[str, np.random.Generator]
     gm_a: Array
     gm_g: Array
     rw_a: Array
@@ -172,24 +190,21 @@ class ErrorCarry:
 
 def initial_carry(model: ImuErrorModel) -> ErrorCarry:
     """Start-of-run carry: GM biases drawn from their stationary distribution, residuals zero."""
-    states = {}
+    rngs = {}
     gm = {}
     for proc in ("accel_white", "gyro_white", "accel_gm", "gyro_gm", "accel_rw", "gyro_rw"):
         g = _rng(model.seed, proc)
         if proc in ("accel_gm", "gyro_gm"):
             sd = model.params.accel_bi_sd if proc == "accel_gm" else model.params.gyro_bi_sd
             gm[proc] = sd * g.standard_normal(3)
-        states[proc] = g.bit_generator.state
+        rngs[proc] = g
     z = np.zeros(3)
-    return ErrorCarry(states, gm["accel_gm"], gm["gyro_gm"], z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
+    return ErrorCarry(rngs, gm["accel_gm"], gm["gyro_gm"], z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
 
-def _draw(states: dict[str, Any], proc: str, n: int) -> Array:
-    bg = np.random.PCG64()
-    bg.state = states[proc]
-    w = np.random.Generator(bg).standard_normal((n, 3))
-    states[proc] = bg.state
-    return w
+def _draw(rngs: dict[str, np.random.Generator], proc: str, n: int) -> Array:
+    """n × 3 unit normals from process ``proc``'s generator (sequential draws: chunked == one-shot)."""
+    return rngs[proc].standard_normal((n, 3))
 
 
 def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
@@ -238,33 +253,32 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
         return true, carry  # "none": the emitted signals are the truth, bit for bit
     p = model.params
     n = true.f_ibI_bI.shape[0]
-    st = dict(carry.rng_state)
+    st = carry.rngs
     f, w = true.f_ibI_bI, true.omega_ibI_bI
     bias_a = np.broadcast_to(model.b_a, (n, 3)).copy()
     bias_g = np.broadcast_to(model.b_g, (n, 3)).copy()
     gm_a, gm_g, rw_a, rw_g = carry.gm_a, carry.gm_g, carry.rw_a, carry.rw_g
-    if np.any(p.accel_bi_sd):
+    on = model.active
+    if "accel_gm" in on:
         b, gm_a = _gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
         bias_a += b
-    if np.any(p.gyro_bi_sd):
+    if "gyro_gm" in on:
         b, gm_g = _gauss_markov(_draw(st, "gyro_gm", n), p.gyro_bi_sd, p.gyro_bi_tau_s, dt_s, gm_g)
         bias_g += b
-    if np.any(p.accel_rw):
+    if "accel_rw" in on:
         b = _running_sum(rw_a, _draw(st, "accel_rw", n) * (p.accel_rw * np.sqrt(dt_s)))
         rw_a = b[-1].copy()
         bias_a += b
-    if np.any(p.gyro_rrw):
+    if "gyro_rw" in on:
         b = _running_sum(rw_g, _draw(st, "gyro_rw", n) * (p.gyro_rrw * np.sqrt(dt_s)))
         rw_g = b[-1].copy()
         bias_g += b
     none = np.zeros((0, 3))
-    w_a = _draw(st, "accel_white", n) * (p.accel_vrw / np.sqrt(dt_s)) if np.any(p.accel_vrw) else none
-    w_g = _draw(st, "gyro_white", n) * (p.gyro_arw / np.sqrt(dt_s)) if np.any(p.gyro_arw) else none
+    w_a = _draw(st, "accel_white", n) * (p.accel_vrw / np.sqrt(dt_s)) if "accel_white" in on else none
+    w_g = _draw(st, "gyro_white", n) * (p.gyro_arw / np.sqrt(dt_s)) if "gyro_white" in on else none
     dv_m, dth_m = np.empty((n, 3)), np.empty((n, 3))
     _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), bias_a, bias_g,
-                 np.eye(3) + model.M_a, np.eye(3) + model.M_g, np.ascontiguousarray(model.G_g, dtype=float),
-                 w_a, w_g, np.broadcast_to(p.accel_range_mps2, 3).astype(float),
-                 np.broadcast_to(p.gyro_range_rps, 3).astype(float), float(dt_s), dv_m, dth_m)
+                 *model.sensor_matrices, w_a, w_g, float(dt_s), dv_m, dth_m)
     dv, sum_dv, lev_dv = _quantise(dv_m, p.accel_lsb_mps2 * dt_s, carry.sum_dv, carry.level_dv)
     dth, sum_dth, lev_dth = _quantise(dth_m, p.gyro_lsb_rps * dt_s, carry.sum_dth, carry.level_dth)
     meas = ImuSignals(dv / dt_s, dth / dt_s, dv, dth)
@@ -272,7 +286,7 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
 
 
 @kernel
-def _sensor_rows(f, w, bias_a, bias_g, A, G, Gg, w_a, w_g, range_a, range_g, dt_s, dv, dth):  # pragma: no cover - compiled
+def _sensor_rows(f, w, bias_a, bias_g, A, G, Gg, range_a, range_g, w_a, w_g, dt_s, dv, dth):  # pragma: no cover - compiled
     """Eqs (17)–(18) per row, saturated, as increments: dv = clip(b_a + A f + w_a) dt,
     dth = clip(b_g + G omega + G_g f + w_g) dt (white noise arrays of zero rows = off)."""
     white_a, white_g = w_a.shape[0] > 0, w_g.shape[0] > 0

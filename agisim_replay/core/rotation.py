@@ -58,10 +58,11 @@ def euler_to_dcm(rpy: Array) -> Array:
 def dcm_to_euler(C_b_n: Array) -> Array:
     """C_b_n (..., 3, 3) -> Groves Euler angles (..., 3) [roll, pitch, yaw] rad, yaw in (-pi, pi]."""
     C = np.asarray(C_b_n, dtype=float)
-    roll = np.arctan2(C[..., 2, 1], C[..., 2, 2])
-    pitch = -np.arcsin(np.clip(C[..., 2, 0], -1.0, 1.0))
-    yaw = np.arctan2(C[..., 1, 0], C[..., 0, 0])
-    return np.stack([roll, pitch, yaw], -1)
+    out = np.empty(C.shape[:-2] + (3,))
+    np.arctan2(C[..., 2, 1], C[..., 2, 2], out=out[..., 0])
+    np.negative(np.arcsin(np.minimum(np.maximum(C[..., 2, 0], -1.0), 1.0)), out=out[..., 1])
+    np.arctan2(C[..., 1, 0], C[..., 0, 0], out=out[..., 2])
+    return out
 
 
 def quat_to_dcm(q: Array) -> Array:
