@@ -313,10 +313,7 @@ class Simulation:
         dt = self.dt_s
         imu, plat, carry, ang, _ = self._paper_chain(piece, t_end, stream_t0, pc.chain)
         r, v = _geo_to_ecef(imu)
-        C_old = np.concatenate([pc.imu_C_e[None], imu.C_b_e[:-1]])
-        v_old = np.concatenate([pc.imu_v_e[None], v[:-1]])
-        r_old = np.concatenate([pc.imu_r_e[None], r[:-1]])
-        f, w = paper_kinematics(imu.C_b_e, v, r, (C_old, v_old, r_old), dt)
+        f, w = paper_kinematics(imu.C_b_e, v, r, (pc.imu_C_e, pc.imu_v_e, pc.imu_r_e), dt)
         true = ImuSignals(f, w, f * dt, w * dt)
         imu_truth = _pose(imu.lat_rad, imu.lon_rad, imu.h_m, imu.v_n, imu.C_b_n)
         plat_truth = _pose(plat.lat_rad, plat.lon_rad, plat.h_m, plat.v_n, plat.C_b_n)

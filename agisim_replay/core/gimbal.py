@@ -205,28 +205,43 @@ def _axis_rot9(axis, c, s):  # pragma: no cover - compiled
 
 
 @kernel
-def _paper_junction(lat, lon, h, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s):  # pragma: no cover - compiled
-    """One junction on one sample's pose (LLA, NED velocity, C_b1_n and C_b1_e as 9-tuples);
-    C_old: this junction's memorised C_b1_e; Cl: C_b2_b1. Returns the pose of b2."""
+def _shift_angle(x, s, c, x2):  # pragma: no cover - compiled
+    """sin and cos of x2 from those of a nearby angle x: the angle-addition identity with the
+    exact difference d = x2 - x (Sterbenz) and its Taylor series, which is exact to rounding
+    for |d| < 1e-4 rad (dropped terms < d⁴/24 ≈ 4e-18); farther, sin and cos directly."""
+    d = x2 - x
+    if abs(d) >= 1e-4:
+        return np.sin(x2), np.cos(x2)
+    d2 = d * d
+    sd, cd = d - d * d2 / 6.0, 1.0 - 0.5 * d2
+    return s * cd + c * sd, c * cd - s * sd
+
+
+@kernel
+def _paper_junction(pos, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s):  # pragma: no cover - compiled
+    """One junction on one sample's pose: pos = (lat, lon, h, sin lat, cos lat, sin lon,
+    cos lon), NED velocity, C_b1_n and C_b1_e as 9-tuples; C_old: this junction's memorised
+    C_b1_e; Cl: C_b2_b1. Returns the pose of b2."""
     C2n = mul9(Cn, Cl)  # eq (1)
     if lx == 0.0 and ly == 0.0 and lz == 0.0:
-        return lat, lon, h, v0, v1, v2, C2n, mul9(Ce, Cl)
+        return pos, v0, v1, v2, C2n, mul9(Ce, Cl)
+    lat, lon, h, sL, cL, sO, cO = pos
     wx, wy, wz = dcm_pair_rate(Ce, C_old, dt_s, 2e-5)  # omega_eb1_b1, eqs (5)-(8)
     n00, n01, n02, n10, n11, n12, n20, n21, n22 = Cn
-    sL = np.sin(lat)
     d = 1.0 - E2 * sL * sL
     R_E = R_0 / np.sqrt(d)
     R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
     lat2 = lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + h)  # eqs (2), (4): C_b1_n l through M_p
-    lon2 = lon + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + h) * np.cos(lat))
+    lon2 = lon + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + h) * cL)
     h2 = h - (n20 * lx + n21 * ly + n22 * lz)
     qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # omega × l, eq (3)
     v0 += n00 * qx + n01 * qy + n02 * qz
     v1 += n10 * qx + n11 * qy + n12 * qz
     v2 += n20 * qx + n21 * qy + n22 * qz
-    sl, cl, so, co = np.sin(lat2), np.cos(lat2), np.sin(lon2), np.cos(lon2)
+    sl, cl = _shift_angle(lat, sL, cL, lat2)
+    so, co = _shift_angle(lon, sO, cO, lon2)
     C_n_e = (-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl)
-    return lat2, lon2, h2, v0, v1, v2, C2n, mul9(C_n_e, C2n)
+    return (lat2, lon2, h2, sl, cl, so, co), v0, v1, v2, C2n, mul9(C_n_e, C2n)
 
 
 @kernel
@@ -237,31 +252,31 @@ def _paper_chain_rows(lat1, lon1, h1, v1, Cn1, Ce1, th, levers, M, mount, prev, 
     Mt = mat9(M.reshape(1, 3, 3), 0)
     l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
     for k in range(lat1.shape[0]):
-        la, lo, hh = lat1[k], lon1[k], h1[k]
+        la, lo = lat1[k], lon1[k]
+        pos = (la, lo, h1[k], np.sin(la), np.cos(la), np.sin(lo), np.cos(lo))
         va, vb, vc = v1[k, 0], v1[k, 1], v1[k, 2]
         Cn, Ce = mat9(Cn1, k), mat9(Ce1, k)
         if k == 0 and fresh:
             m0 = Ce
         old, m0 = m0, Ce  # pan (about z)
-        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
-            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(2, np.cos(th[k, 0]), np.sin(th[k, 0])), l0[0], l0[1], l0[2], dt_s)
+        pos, va, vb, vc, Cn, Ce = _paper_junction(
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(2, np.cos(th[k, 0]), np.sin(th[k, 0])), l0[0], l0[1], l0[2], dt_s)
         if k == 0 and fresh:
             m1 = Ce
         old, m1 = m1, Ce  # tilt (about y)
-        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
-            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(1, np.cos(th[k, 1]), np.sin(th[k, 1])), l1[0], l1[1], l1[2], dt_s)
+        pos, va, vb, vc, Cn, Ce = _paper_junction(
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(1, np.cos(th[k, 1]), np.sin(th[k, 1])), l1[0], l1[1], l1[2], dt_s)
         if k == 0 and fresh:
             m2 = Ce
         old, m2 = m2, Ce  # roll (about x)
-        la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(
-            la, lo, hh, va, vb, vc, Cn, Ce, old, _axis_rot9(0, np.cos(th[k, 2]), np.sin(th[k, 2])), l2[0], l2[1], l2[2], dt_s)
+        pos, va, vb, vc, Cn, Ce = _paper_junction(
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(0, np.cos(th[k, 2]), np.sin(th[k, 2])), l2[0], l2[1], l2[2], dt_s)
         if mount:  # else identity mounting at the roll origin: b_I == g_R
             if k == 0 and fresh:
                 m3 = Ce
             old, m3 = m3, Ce
-            la, lo, hh, va, vb, vc, Cn, Ce = _paper_junction(la, lo, hh, va, vb, vc, Cn, Ce, old, Mt,
-                                                             l3[0], l3[1], l3[2], dt_s)
-        lat[k], lon[k], h[k], v_n[k, 0], v_n[k, 1], v_n[k, 2] = la, lo, hh, va, vb, vc
+            pos, va, vb, vc, Cn, Ce = _paper_junction(pos, va, vb, vc, Cn, Ce, old, Mt, l3[0], l3[1], l3[2], dt_s)
+        lat[k], lon[k], h[k], v_n[k, 0], v_n[k, 1], v_n[k, 2] = pos[0], pos[1], pos[2], va, vb, vc
         (C_n[k, 0, 0], C_n[k, 0, 1], C_n[k, 0, 2], C_n[k, 1, 0], C_n[k, 1, 1], C_n[k, 1, 2],
          C_n[k, 2, 0], C_n[k, 2, 1], C_n[k, 2, 2]) = Cn
         (C_e[k, 0, 0], C_e[k, 0, 1], C_e[k, 0, 2], C_e[k, 1, 0], C_e[k, 1, 1], C_e[k, 1, 2],

@@ -13,7 +13,7 @@ import numpy as np
 from ..records import PlatformState
 from .earth import OMEGA_IE, gravity_row
 from .gimbal import dcm_pair_rate
-from .jit import kernel, mat9
+from .jit import kernel, mat9, mul9
 
 Array = np.ndarray
 
@@ -68,36 +68,38 @@ def _lobatto_rows(start, interior, end, dt_s, wt, out):  # pragma: no cover - co
 
 
 def paper_kinematics(
-    C_b_e: Array, v_e: Array, r_e: Array, old: tuple[Array, Array, Array], dt_s: float
+    C_b_e: Array, v_e: Array, r_e: Array, prev: tuple[Array, Array, Array], dt_s: float
 ) -> tuple[Array, Array]:
     """Eqs (9)–(16) over consecutive grid samples.
 
-    C_b_e (N, 3, 3), v_e, r_e (N, 3): IMU pose at the interval ends; ``old`` = (C_b_e, v_e, r_e)
-    at the interval starts (N, ...). Returns (f_ib_b, omega_ib_b) (N, 3), average over each interval.
+    C_b_e (N, 3, 3), v_e, r_e (N, 3): IMU pose (ECEF) at the grid instants; ``prev`` = (C_b_e
+    (3, 3), v_e (3,), r_e (3,)) at the instant before the first, so that interval k runs from
+    sample k-1 to sample k. Returns (f_ib_b, omega_ib_b) (N, 3), the average over each interval.
     """
     n = C_b_e.shape[0]
     f, w = np.empty((n, 3)), np.empty((n, 3))
-    args = (C_b_e, v_e, r_e, *old)
+    args = (C_b_e, v_e, r_e, *prev)
     _paper_kinematics_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), float(dt_s), f, w)
     return f, w
 
 
 @kernel
-def _paper_kinematics_rows(C, v, r, C_old, v_old, r_old, dt_s, f, w):  # pragma: no cover - compiled
+def _paper_kinematics_rows(C, v, r, C0, v0, r0, dt_s, f, w):  # pragma: no cover - compiled
     a_ie = OMEGA_IE * dt_s
     ce, se = np.cos(a_ie), np.sin(a_ie)
-    M = np.empty((3, 3))  # ave_C, eqs (13)-(16)
+    o00, o01, o02, o10, o11, o12, o20, o21, o22 = mat9(C0.reshape(1, 3, 3), 0)  # C_b_e at the interval start
+    vo0, vo1, vo2, ro0, ro1, ro2 = v0[0], v0[1], v0[2], r0[0], r0[1], r0[2]
     for k in range(C.shape[0]):
-        Co = C_old[k]
-        Ce = (ce * Co[0, 0] + se * Co[1, 0], ce * Co[0, 1] + se * Co[1, 1], ce * Co[0, 2] + se * Co[1, 2],  # eq (9)
-              -se * Co[0, 0] + ce * Co[1, 0], -se * Co[0, 1] + ce * Co[1, 1], -se * Co[0, 2] + ce * Co[1, 2],
-              Co[2, 0], Co[2, 1], Co[2, 2])
-        ax, ay, az = dcm_pair_rate(mat9(C, k), Ce, 1.0, 2e-5)  # eq (10): alpha_ib_b (rad)
+        Ce = (ce * o00 + se * o10, ce * o01 + se * o11, ce * o02 + se * o12,  # eq (9): C_Earth C_old
+              -se * o00 + ce * o10, -se * o01 + ce * o11, -se * o02 + ce * o12,
+              o20, o21, o22)
+        Cn = mat9(C, k)
+        ax, ay, az = dcm_pair_rate(Cn, Ce, 1.0, 2e-5)  # eq (10): alpha_ib_b (rad)
         w[k, 0], w[k, 1], w[k, 2] = ax / dt_s, ay / dt_s, az / dt_s
-        gx, gy, gz = gravity_row(r_old[k, 0], r_old[k, 1], r_old[k, 2])
-        fx = (v[k, 0] - v_old[k, 0]) / dt_s - gx - 2.0 * OMEGA_IE * v_old[k, 1]  # eq (11)
-        fy = (v[k, 1] - v_old[k, 1]) / dt_s - gy + 2.0 * OMEGA_IE * v_old[k, 0]
-        fz = (v[k, 2] - v_old[k, 2]) / dt_s - gz
+        gx, gy, gz = gravity_row(ro0, ro1, ro2)
+        fx = (v[k, 0] - vo0) / dt_s - gx - 2.0 * OMEGA_IE * vo1  # eq (11)
+        fy = (v[k, 1] - vo1) / dt_s - gy + 2.0 * OMEGA_IE * vo0
+        fz = (v[k, 2] - vo2) / dt_s - gz
         mag2 = ax * ax + ay * ay + az * az
         mag = np.sqrt(mag2)
         c1, c2 = 0.0, 0.0
@@ -106,30 +108,25 @@ def _paper_kinematics_rows(C, v, r, C_old, v_old, r_old, dt_s, f, w):  # pragma:
             c2 = (1.0 - np.sin(mag) / mag) / mag2
         # eq (15): C_avg = I + c1 A + c2 A², with A² = alpha alpha^T - |alpha|² I for A = [alpha ×]
         d = 1.0 - c2 * mag2
-        B00, B01, B02 = d + c2 * ax * ax, -c1 * az + c2 * ax * ay, c1 * ay + c2 * ax * az
-        B10, B11, B12 = c1 * az + c2 * ay * ax, d + c2 * ay * ay, -c1 * ax + c2 * ay * az
-        B20, B21, B22 = -c1 * ay + c2 * az * ax, c1 * ax + c2 * az * ay, d + c2 * az * az
-        for i in range(3):  # eq (14): ave_C = C_old C_avg - 0.5 [alpha_ie ×] C_old
-            M[i, 0] = Co[i, 0] * B00 + Co[i, 1] * B10 + Co[i, 2] * B20
-            M[i, 1] = Co[i, 0] * B01 + Co[i, 1] * B11 + Co[i, 2] * B21
-            M[i, 2] = Co[i, 0] * B02 + Co[i, 1] * B12 + Co[i, 2] * B22
-        for j in range(3):
-            M[0, j] += 0.5 * a_ie * Co[1, j]
-            M[1, j] -= 0.5 * a_ie * Co[0, j]
+        B = (d + c2 * ax * ax, -c1 * az + c2 * ax * ay, c1 * ay + c2 * ax * az,
+             c1 * az + c2 * ay * ax, d + c2 * ay * ay, -c1 * ax + c2 * ay * az,
+             -c1 * ay + c2 * az * ax, c1 * ax + c2 * az * ay, d + c2 * az * az)
+        # eq (14): ave_C = C_old C_avg - 0.5 [alpha_ie ×] C_old
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = mul9((o00, o01, o02, o10, o11, o12, o20, o21, o22), B)
+        h = 0.5 * a_ie
+        m00, m01, m02 = m00 + h * o10, m01 + h * o11, m02 + h * o12
+        m10, m11, m12 = m10 - h * o00, m11 - h * o01, m12 - h * o02
         # eq (13): f_ib_b = ave_C^-1 f_ib_e (Cramer's rule: ave_C is within ~1e-8 of a rotation)
-        c0x = M[1, 1] * M[2, 2] - M[2, 1] * M[1, 2]
-        c0y = M[2, 1] * M[0, 2] - M[0, 1] * M[2, 2]
-        c0z = M[0, 1] * M[1, 2] - M[1, 1] * M[0, 2]
-        c1x = M[1, 2] * M[2, 0] - M[2, 2] * M[1, 0]
-        c1y = M[2, 2] * M[0, 0] - M[0, 2] * M[2, 0]
-        c1z = M[0, 2] * M[1, 0] - M[1, 2] * M[0, 0]
-        c2x = M[1, 0] * M[2, 1] - M[2, 0] * M[1, 1]
-        c2y = M[2, 0] * M[0, 1] - M[0, 0] * M[2, 1]
-        c2z = M[0, 0] * M[1, 1] - M[1, 0] * M[0, 1]
-        det = M[0, 0] * c0x + M[1, 0] * c0y + M[2, 0] * c0z
+        c0x, c0y, c0z = m11 * m22 - m21 * m12, m21 * m02 - m01 * m22, m01 * m12 - m11 * m02
+        c1x, c1y, c1z = m12 * m20 - m22 * m10, m22 * m00 - m02 * m20, m02 * m10 - m12 * m00
+        c2x, c2y, c2z = m10 * m21 - m20 * m11, m20 * m01 - m00 * m21, m00 * m11 - m10 * m01
+        det = m00 * c0x + m10 * c0y + m20 * c0z
         f[k, 0] = (c0x * fx + c0y * fy + c0z * fz) / det
         f[k, 1] = (c1x * fx + c1y * fy + c1z * fz) / det
         f[k, 2] = (c2x * fx + c2y * fy + c2z * fz) / det
+        # this sample starts the next interval
+        o00, o01, o02, o10, o11, o12, o20, o21, o22 = Cn
+        vo0, vo1, vo2, ro0, ro1, ro2 = v[k, 0], v[k, 1], v[k, 2], r[k, 0], r[k, 1], r[k, 2]
 
 
 __all__ = ["exact_rates", "integrate_lobatto", "interior_node_times", "paper_kinematics"]
