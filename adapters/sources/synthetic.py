@@ -22,7 +22,7 @@ from urllib.parse import parse_qsl
 import numpy as np
 
 from ...core import earth
-from ...core.jit import kernel
+from ...core.jit import kernel, sincos
 from ...core.trajectory import GeodeticTrajectory
 from ...errors import UsageError
 from ...plugins import Segment, TruthSource
@@ -89,7 +89,8 @@ class SyntheticSource(TruthSource):
         t = np.ascontiguousarray(t, dtype=float)
         geo = np.empty((9, len(t)))
         rpy = np.empty((3, len(t), 3))
-        _motion_rows(t, L0, lam0, h0, V, w, psi0, kN, kE, p["climb"], roll, pitch, geo, rpy)
+        psi = psi0 + w * t
+        _motion_rows(t, psi, *sincos(psi), L0, lam0, h0, V, w, psi0, kN, kE, p["climb"], roll, pitch, geo, rpy)
         return (geo[0], geo[1], geo[2]), (geo[3], geo[4], geo[5]), (geo[6], geo[7], geo[8]), (rpy[0], rpy[1], rpy[2])
 
     def segments(self) -> Iterator[Segment]:
@@ -98,14 +99,13 @@ class SyntheticSource(TruthSource):
 
 
 @kernel
-def _motion_rows(t, L0, lam0, h0, V, w, psi0, kN, kE, climb, roll, pitch, geo, rpy):  # pragma: no cover - compiled
+def _motion_rows(t, psi_, s_psi, c_psi, L0, lam0, h0, V, w, psi0, kN, kE, climb, roll, pitch, geo, rpy):  # pragma: no cover - compiled
     """Rows of the analytic motion: heading psi0 + w t at speed V (a circle of radius V/w, or a
     straight line for w = 0) climbing at ``climb``; geo = (lat, lat', lat'', lon, lon', lon'',
     h, h', h''), rpy = (angles, rates, accelerations) with constant roll and pitch."""
     s0, c0 = np.sin(psi0), np.cos(psi0)
     for k in range(t.shape[0]):
-        psi = psi0 + w * t[k]
-        sp, cp = np.sin(psi), np.cos(psi)
+        psi, sp, cp = psi_[k], s_psi[k], c_psi[k]
         if w != 0.0:
             N, E = V / w * (sp - s0), V / w * (c0 - cp)
         else:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .jit import kernel
+from .jit import kernel, sincos
 from .rotation import mv
 
 Array = np.ndarray
@@ -182,14 +182,14 @@ def ecef_position_velocity(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Arra
     """Geodetic position (N,) rad, rad, m and NED velocity (N, 3) m/s -> (r_e, v_e) (N, 3)."""
     lat, lon, h, v = (np.ascontiguousarray(x, dtype=float) for x in (lat_rad, lon_rad, h_m, v_n))
     r_e, v_e = np.empty((lat.shape[0], 3)), np.empty((lat.shape[0], 3))
-    _ecef_pv_rows(lat, lon, h, v, r_e, v_e)
+    _ecef_pv_rows(*sincos(lat), *sincos(lon), h, v, r_e, v_e)
     return r_e, v_e
 
 
 @kernel
-def _ecef_pv_rows(lat, lon, h, v, r_e, v_e):  # pragma: no cover - compiled
-    for k in range(lat.shape[0]):
-        sl, cl, so, co = np.sin(lat[k]), np.cos(lat[k]), np.sin(lon[k]), np.cos(lon[k])
+def _ecef_pv_rows(s_lat, c_lat, s_lon, c_lon, h, v, r_e, v_e):  # pragma: no cover - compiled
+    for k in range(h.shape[0]):
+        sl, cl, so, co = s_lat[k], c_lat[k], s_lon[k], c_lon[k]
         R_E = R_0 / np.sqrt(1.0 - E2 * sl * sl)
         r_e[k, 0] = (R_E + h[k]) * cl * co
         r_e[k, 1] = (R_E + h[k]) * cl * so

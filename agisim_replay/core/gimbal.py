@@ -18,7 +18,7 @@ import numpy as np
 from ..records import GimbalAngles, GimbalGeometry, PlatformState
 from . import earth
 from .earth import E2, R_0
-from .jit import kernel, mat9, mul9
+from .jit import kernel, mat9, mul9, sincos
 
 Array = np.ndarray
 
@@ -63,7 +63,7 @@ def exact_chain(platform: PlatformState, angles: GimbalAngles, geometry: GimbalG
     r2, v2, a2, w2, al2 = (np.empty((n, 3)) for _ in range(5))
     C2 = np.empty((n, 3, 3))
     args = (platform.r_e, platform.v_e, platform.a_e, platform.C_b_e, platform.omega_eb_b, platform.alpha_eb_b,
-            angles.theta_rad, angles.theta_dot, angles.theta_ddot)
+            *sincos(angles.theta_rad), angles.theta_dot, angles.theta_ddot)
     _exact_chain_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), levers, M, mount,
                       r2, v2, a2, C2, w2, al2)
     return PlatformState(platform.t_s, r2, v2, a2, C2, w2, al2)
@@ -128,7 +128,7 @@ def _mounting(st, M):  # pragma: no cover - compiled
 
 
 @kernel
-def _exact_chain_rows(r1, v1, a1, C1, w1, al1, th, th_d, th_dd, levers, M, mount,
+def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, M, mount,
                       r2, v2, a2, C2, w2, al2):  # pragma: no cover - compiled
     for k in range(r1.shape[0]):
         st = (r1[k, 0], r1[k, 1], r1[k, 2], v1[k, 0], v1[k, 1], v1[k, 2], a1[k, 0], a1[k, 1], a1[k, 2],
@@ -136,7 +136,7 @@ def _exact_chain_rows(r1, v1, a1, C1, w1, al1, th, th_d, th_dd, levers, M, mount
               C1[k, 2, 0], C1[k, 2, 1], C1[k, 2, 2], w1[k, 0], w1[k, 1], w1[k, 2], al1[k, 0], al1[k, 1], al1[k, 2])
         for j in range(3):  # JOINT_AXES: pan about z, tilt about y, roll about x
             st = _lever_arm(st, levers[j, 0], levers[j, 1], levers[j, 2])
-            st = _joint(st, 2 - j, np.cos(th[k, j]), np.sin(th[k, j]), th_d[k, j], th_dd[k, j])
+            st = _joint(st, 2 - j, c_th[k, j], s_th[k, j], th_d[k, j], th_dd[k, j])
         if mount:
             st = _mounting(_lever_arm(st, levers[3, 0], levers[3, 1], levers[3, 2]), M)
         (r2[k, 0], r2[k, 1], r2[k, 2], v2[k, 0], v2[k, 1], v2[k, 2], a2[k, 0], a2[k, 1], a2[k, 2],
@@ -188,7 +188,8 @@ def paper_chain(
     v_n, C_n, C_e = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
     new_carry = np.empty((4, 3, 3))
     prev = np.zeros((4, 3, 3)) if carry is None else np.ascontiguousarray(carry, dtype=float)
-    args = (platform.lat_rad, platform.lon_rad, platform.h_m, platform.v_n, platform.C_b_n, platform.C_b_e, angles_rad)
+    args = (platform.lat_rad, platform.lon_rad, platform.h_m, *sincos(platform.lat_rad), *sincos(platform.lon_rad),
+            platform.v_n, platform.C_b_n, platform.C_b_e, *sincos(angles_rad))
     _paper_chain_rows(*(np.ascontiguousarray(x, dtype=float) for x in args), levers, M, mount, prev, carry is None,
                       float(dt_s), lat, lon, h, v_n, C_n, C_e, new_carry)
     return GeoPose(lat, lon, h, v_n, C_n, C_e), new_carry
@@ -245,32 +246,31 @@ def _paper_junction(pos, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s):  # pr
 
 
 @kernel
-def _paper_chain_rows(lat1, lon1, h1, v1, Cn1, Ce1, th, levers, M, mount, prev, fresh, dt_s,
+def _paper_chain_rows(lat1, lon1, h1, sL, cL, sO, cO, v1, Cn1, Ce1, s_th, c_th, levers, M, mount, prev, fresh, dt_s,
                       lat, lon, h, v_n, C_n, C_e, new_carry):  # pragma: no cover - compiled
     # each junction's C_b1_e at the previous sample (the memorised CTMs), carried as tuples
     m0, m1, m2, m3 = mat9(prev, 0), mat9(prev, 1), mat9(prev, 2), mat9(prev, 3)
     Mt = mat9(M.reshape(1, 3, 3), 0)
     l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
     for k in range(lat1.shape[0]):
-        la, lo = lat1[k], lon1[k]
-        pos = (la, lo, h1[k], np.sin(la), np.cos(la), np.sin(lo), np.cos(lo))
+        pos = (lat1[k], lon1[k], h1[k], sL[k], cL[k], sO[k], cO[k])
         va, vb, vc = v1[k, 0], v1[k, 1], v1[k, 2]
         Cn, Ce = mat9(Cn1, k), mat9(Ce1, k)
         if k == 0 and fresh:
             m0 = Ce
         old, m0 = m0, Ce  # pan (about z)
         pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(2, np.cos(th[k, 0]), np.sin(th[k, 0])), l0[0], l0[1], l0[2], dt_s)
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(2, c_th[k, 0], s_th[k, 0]), l0[0], l0[1], l0[2], dt_s)
         if k == 0 and fresh:
             m1 = Ce
         old, m1 = m1, Ce  # tilt (about y)
         pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(1, np.cos(th[k, 1]), np.sin(th[k, 1])), l1[0], l1[1], l1[2], dt_s)
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(1, c_th[k, 1], s_th[k, 1]), l1[0], l1[1], l1[2], dt_s)
         if k == 0 and fresh:
             m2 = Ce
         old, m2 = m2, Ce  # roll (about x)
         pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(0, np.cos(th[k, 2]), np.sin(th[k, 2])), l2[0], l2[1], l2[2], dt_s)
+            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(0, c_th[k, 2], s_th[k, 2]), l2[0], l2[1], l2[2], dt_s)
         if mount:  # else identity mounting at the roll origin: b_I == g_R
             if k == 0 and fresh:
                 m3 = Ce

@@ -10,7 +10,7 @@ import numpy as np
 from ..errors import InputError, UsageError
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, PlatformState
-from .jit import kernel
+from .jit import kernel, sincos
 
 Array = np.ndarray
 AXES = ("pan", "tilt", "roll")
@@ -61,8 +61,9 @@ class SineProfile(GimbalProfile):
 
     def angles(self, t_rel_s: Array, platform: PlatformState, trajectory: Trajectory) -> GimbalAngles:
         t = np.ascontiguousarray(t_rel_s, dtype=float)
+        s, c = sincos(t[:, None] * self.w)
         out = np.empty((3, t.shape[0], 3))
-        _sine_rows(t, self.w, self.off, self.amp, self.amp * self.w, -self.amp * self.w**2, out[0], out[1], out[2])
+        _sine_rows(s, c, self.off, self.amp, self.amp * self.w, -self.amp * self.w**2, out[0], out[1], out[2])
         return GimbalAngles(out[0], out[1], out[2])
 
 
@@ -107,12 +108,11 @@ class SourceProfile(GimbalProfile):
 
 
 @kernel
-def _sine_rows(t, w, off, amp, a1, a2, th, th_d, th_dd):  # pragma: no cover - compiled
-    """theta = off + amp sin(w t) per axis, with its first and second derivatives."""
-    for k in range(t.shape[0]):
+def _sine_rows(s, c, off, amp, a1, a2, th, th_d, th_dd):  # pragma: no cover - compiled
+    """theta = off + amp sin(w t) per axis, with its first and second derivatives, from
+    s = sin(w t) and c = cos(w t) (N, 3)."""
+    for k in range(s.shape[0]):
         for j in range(3):
-            ph = t[k] * w[j]
-            s, c = np.sin(ph), np.cos(ph)
-            th[k, j] = off[j] + amp[j] * s
-            th_d[k, j] = a1[j] * c
-            th_dd[k, j] = a2[j] * s
+            th[k, j] = off[j] + amp[j] * s[k, j]
+            th_d[k, j] = a1[j] * c[k, j]
+            th_dd[k, j] = a2[j] * s[k, j]

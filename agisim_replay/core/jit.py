@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numba
+import numpy as np
 
 
 def kernel(fn: Callable[..., Any]) -> Any:
@@ -42,4 +43,50 @@ def mul9(A: Any, B: Any) -> tuple[float, ...]:  # pragma: no cover - compiled
             a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
 
 
-__all__ = ["kernel", "mat9", "mul9"]
+# --- sin and cos of whole arrays, vectorised -------------------------------------------------
+# libm's scalar sin and cos cost ~15 ns each per call; the kernels call them for every row
+# (position, attitude, joint angles). This pass computes both for a whole array in a loop
+# that LLVM vectorises (~3 ns per element for the pair): Cody–Waite reduction by pi/2 in three
+# parts (fdlibm's constants; exact to rounding for |x| < 1e5) and fdlibm's minimax kernels on
+# [-pi/4, pi/4]. Error <= 2 ulp, absolute <= 2.3e-16 (tests/core/test_sincos.py); beyond
+# |x| = 1e5, and for NaN or infinity, libm's own result is used.
+
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050630396597660e-11, 2.02226624871116645580e-21
+_INVPIO2 = 6.36619772367581382433e-01
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+_SINCOS_MAX = 1e5
+
+
+@kernel
+def _sincos_rows(x: Any, s: Any, c: Any) -> None:  # pragma: no cover - compiled
+    for k in range(x.shape[0]):
+        xx = x[k]
+        q = np.rint(xx * _INVPIO2)
+        r = ((xx - q * _PIO2_1) - q * _PIO2_2) - q * _PIO2_3
+        z = r * r
+        sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+        cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+        n = np.int64(q) & 3 if abs(xx) < _SINCOS_MAX else 0  # the quadrant
+        sv = sp if (n & 1) == 0 else cp
+        cv = cp if (n & 1) == 0 else sp
+        s[k] = -sv if (n & 2) != 0 else sv
+        c[k] = -cv if ((n + 1) & 2) != 0 else cv
+
+
+def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(sin x, cos x) of an array (any shape, rad), C-contiguous float64 results."""
+    a = np.asarray(x, dtype=float)
+    flat = np.ascontiguousarray(a.reshape(-1))
+    s, c = np.empty_like(flat), np.empty_like(flat)
+    _sincos_rows(flat, s, c)
+    far = ~(np.abs(flat) < _SINCOS_MAX)  # large, infinite or NaN: libm
+    if far.any():
+        with np.errstate(invalid="ignore"):  # sin(inf) is NaN, as the caller's checks expect
+            s[far], c[far] = np.sin(flat[far]), np.cos(flat[far])
+    return s.reshape(a.shape), c.reshape(a.shape)
+
+
+__all__ = ["kernel", "mat9", "mul9", "sincos"]

@@ -16,7 +16,7 @@ import numpy as np
 from ..plugins import Trajectory
 from ..records import GimbalAngles, PlatformState
 from .earth import E2, R_0
-from .jit import kernel
+from .jit import kernel, sincos
 
 Array = np.ndarray
 Triple = tuple[Array, Array, Array]
@@ -35,7 +35,8 @@ def state_from_geodetic(t_s: Array, lat: Triple, lon: Triple, h: Triple, rpy: Tr
     C_b_e = np.empty((n, 3, 3))
     geo = [_rows(x, (n,)) for x in (*lat, *lon, *h)]
     eul = [_rows(x, (n, 3)) for x in rpy]
-    _geodetic_state(*geo, *eul, r_e, v_e, a_e, C_b_e, om, al)
+    trig = (*sincos(geo[0]), *sincos(geo[3]), *sincos(eul[0]))  # latitude, longitude, Euler angles
+    _geodetic_state(*geo, *eul, *trig, r_e, v_e, a_e, C_b_e, om, al)
     return PlatformState(t, r_e, v_e, a_e, C_b_e, om, al)
 
 
@@ -47,14 +48,14 @@ def _rows(x: Array, shape: tuple[int, ...]) -> Array:
 
 
 @kernel
-def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, edd_,
+def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, edd_, sL_, cL_, sl_, cl_, se, ce,
                     r_e, v_e, a_e, C_b_e, om, al):  # pragma: no cover - compiled
     """Row loop of :func:`state_from_geodetic` (outputs written in place)."""
     for k in range(L_.shape[0]):
-        L, Ld, Ldd = L_[k], Ld_[k], Ldd_[k]
+        Ld, Ldd = Ld_[k], Ldd_[k]
         lamd, lamdd = lamd_[k], lamdd_[k]
         hh, hd, hdd = h_[k], hd_[k], hdd_[k]
-        sL, cL, sl, cl = np.sin(L), np.cos(L), np.sin(lam_[k]), np.cos(lam_[k])
+        sL, cL, sl, cl = sL_[k], cL_[k], sl_[k], cl_[k]
         d = 1.0 - E2 * sL * sL
         R_E = R_0 / np.sqrt(d)
         R_N = R_E * (1.0 - E2) / d
@@ -86,9 +87,9 @@ def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, 
         a_e[k, 1] = n10 * an0 + n11 * an1 + n12 * an2
         a_e[k, 2] = n20 * an0 + n21 * an1 + n22 * an2
 
-        cp, sp = np.cos(e_[k, 0]), np.sin(e_[k, 0])
-        ct, st = np.cos(e_[k, 1]), np.sin(e_[k, 1])
-        cy, sy = np.cos(e_[k, 2]), np.sin(e_[k, 2])
+        cp, sp = ce[k, 0], se[k, 0]
+        ct, st = ce[k, 1], se[k, 1]
+        cy, sy = ce[k, 2], se[k, 2]
         b00, b01, b02 = ct * cy, -cp * sy + sp * st * cy, sp * sy + cp * st * cy
         b10, b11, b12 = ct * sy, cp * cy + sp * st * sy, -sp * cy + cp * st * sy
         b20, b21, b22 = -st, sp * ct, cp * ct
