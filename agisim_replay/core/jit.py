@@ -61,7 +61,9 @@ _SINCOS_MAX = 1e5
 
 
 @kernel
-def _sincos_rows(x: Any, s: Any, c: Any) -> None:  # pragma: no cover - compiled
+def _sincos_rows(x: Any, s: Any, c: Any) -> int:  # pragma: no cover - compiled
+    """Fill s, c; return how many elements are far (|x| >= 1e5), infinite or NaN."""
+    far = 0
     for k in range(x.shape[0]):
         xx = x[k]
         q = np.rint(xx * _INVPIO2)
@@ -69,11 +71,14 @@ def _sincos_rows(x: Any, s: Any, c: Any) -> None:  # pragma: no cover - compiled
         z = r * r
         sp = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
         cp = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
-        n = np.int64(q) & 3 if abs(xx) < _SINCOS_MAX else 0  # the quadrant
+        near = abs(xx) < _SINCOS_MAX
+        far += 0 if near else 1
+        n = np.int64(q) & 3 if near else 0  # the quadrant
         sv = sp if (n & 1) == 0 else cp
         cv = cp if (n & 1) == 0 else sp
         s[k] = -sv if (n & 2) != 0 else sv
         c[k] = -cv if ((n + 1) & 2) != 0 else cv
+    return far
 
 
 def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -81,9 +86,8 @@ def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     a = np.asarray(x, dtype=float)
     flat = np.ascontiguousarray(a.reshape(-1))
     s, c = np.empty_like(flat), np.empty_like(flat)
-    _sincos_rows(flat, s, c)
-    far = ~(np.abs(flat) < _SINCOS_MAX)  # large, infinite or NaN: libm
-    if far.any():
+    if _sincos_rows(flat, s, c):
+        far = ~(np.abs(flat) < _SINCOS_MAX)  # large, infinite or NaN: libm
         with np.errstate(invalid="ignore"):  # sin(inf) is NaN, as the caller's checks expect
             s[far], c[far] = np.sin(flat[far]), np.cos(flat[far])
     return s.reshape(a.shape), c.reshape(a.shape)
