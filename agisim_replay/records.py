@@ -8,6 +8,7 @@ end time ``t_s``; ``t_s`` is float64 seconds relative to the integer epoch ``t0_
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -206,7 +207,17 @@ class GimbalGeometry:
         C = np.asarray(self.C_bI_gR, dtype=float)
         if C.shape != (3, 3) or not np.allclose(C @ C.T, np.eye(3), atol=1e-9):
             raise ValueError("gimbal C_bI_gR must be a 3x3 rotation matrix")
-        object.__setattr__(self, "C_bI_gR", C)
+        object.__setattr__(self, "C_bI_gR", np.ascontiguousarray(C))
+
+    @cached_property
+    def levers(self) -> Array:
+        """The four lever arms (4, 3) m in chain order: b_c->g_P, g_P->g_T, g_T->g_R, g_R->b_I."""
+        return np.array([self.l_bcgP_bc, self.l_gPgT_gP, self.l_gTgR_gT, self.l_gRbI_gR])
+
+    @cached_property
+    def has_mounting(self) -> bool:
+        """Whether the last link moves anything (else b_I == g_R: identity mounting at the roll origin)."""
+        return bool(self.l_gRbI_gR.any() or (self.C_bI_gR != np.eye(3)).any())
 
 
 @dataclass

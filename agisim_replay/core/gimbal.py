@@ -24,26 +24,6 @@ Array = np.ndarray
 
 #: joint axis of each gimbal link (pan about z, tilt about y, roll about x)
 JOINT_AXES = (2, 1, 0)
-_EYE = np.eye(3)
-
-
-def links(geometry: GimbalGeometry) -> list[tuple[int | None, Array]]:
-    """(joint axis or None for the fixed mounting, lever arm b1 -> b2 in b1) for the four links."""
-    return [
-        (JOINT_AXES[0], geometry.l_bcgP_bc),
-        (JOINT_AXES[1], geometry.l_gPgT_gP),
-        (JOINT_AXES[2], geometry.l_gTgR_gT),
-        (None, geometry.l_gRbI_gR),
-    ]
-
-
-def _link_arrays(geometry: GimbalGeometry) -> tuple[Array, Array, bool]:
-    """Lever arms (4, 3) of the four links, the mounting C_bI_gR, and whether the mounting link
-    moves anything (an identity mounting at the roll origin makes b_I == g_R)."""
-    levers = np.array([l for _, l in links(geometry)], dtype=float)
-    M = np.ascontiguousarray(geometry.C_bI_gR, dtype=float)
-    mount = bool(levers[3].any() or (M != _EYE).any())
-    return levers, M, mount
 
 
 # ----------------------------------------------------------------------------- exact mode
@@ -59,7 +39,7 @@ def exact_chain(platform: PlatformState, angles: GimbalAngles, geometry: GimbalG
         C2 = C1 C;  w2 = C^T w1 + theta' u;  al2 = C^T al1 - theta' u × (C^T w1) + theta'' u
     """
     n = len(platform)
-    levers, M, mount = _link_arrays(geometry)
+    levers, M, mount = geometry.levers, geometry.C_bI_gR, geometry.has_mounting
     r2, v2, a2, w2, al2 = (np.empty((n, 3)) for _ in range(5))
     C2 = np.empty((n, 3, 3))
     args = (platform.r_e, platform.v_e, platform.a_e, platform.C_b_e, platform.omega_eb_b, platform.alpha_eb_b,
@@ -183,7 +163,7 @@ def paper_chain(
     rate at the first sample, as a fresh MATLAB run does). Returns the IMU pose and the new carry.
     """
     n = angles_rad.shape[0]
-    levers, M, mount = _link_arrays(geometry)
+    levers, M, mount = geometry.levers, geometry.C_bI_gR, geometry.has_mounting
     lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
     v_n, C_n, C_e = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
     new_carry = np.empty((4, 3, 3))

@@ -137,10 +137,12 @@ class ImuErrorModel:
 
     @cached_property
     def active(self) -> frozenset[str]:
-        """The random processes that draw (non-zero parameters)."""
+        """The error processes that act (non-zero parameters): the random ones by process name,
+        and "accel_quant" / "gyro_quant" for quantisation."""
         p = self.params
         sd = {"accel_gm": p.accel_bi_sd, "gyro_gm": p.gyro_bi_sd, "accel_rw": p.accel_rw, "gyro_rw": p.gyro_rrw,
-              "accel_white": p.accel_vrw, "gyro_white": p.gyro_arw}
+              "accel_white": p.accel_vrw, "gyro_white": p.gyro_arw,
+              "accel_quant": p.accel_lsb_mps2, "gyro_quant": p.gyro_lsb_rps}
         return frozenset(k for k, v in sd.items() if np.any(v))
 
     @cached_property
@@ -279,8 +281,12 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
     dv_m, dth_m = np.empty((n, 3)), np.empty((n, 3))
     _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), bias_a, bias_g,
                  *model.sensor_matrices, w_a, w_g, float(dt_s), dv_m, dth_m)
-    dv, sum_dv, lev_dv = _quantise(dv_m, p.accel_lsb_mps2 * dt_s, carry.sum_dv, carry.level_dv)
-    dth, sum_dth, lev_dth = _quantise(dth_m, p.gyro_lsb_rps * dt_s, carry.sum_dth, carry.level_dth)
+    dv, sum_dv, lev_dv = dv_m, carry.sum_dv, carry.level_dv
+    dth, sum_dth, lev_dth = dth_m, carry.sum_dth, carry.level_dth
+    if "accel_quant" in on:
+        dv, sum_dv, lev_dv = _quantise(dv_m, p.accel_lsb_mps2 * dt_s, sum_dv, lev_dv)
+    if "gyro_quant" in on:
+        dth, sum_dth, lev_dth = _quantise(dth_m, p.gyro_lsb_rps * dt_s, sum_dth, lev_dth)
     meas = ImuSignals(dv / dt_s, dth / dt_s, dv, dth)
     return meas, ErrorCarry(st, gm_a, gm_g, rw_a, rw_g, sum_dv, lev_dv, sum_dth, lev_dth)
 

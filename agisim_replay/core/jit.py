@@ -83,8 +83,8 @@ def _sincos_rows(x: Any, s: Any, c: Any) -> int:  # pragma: no cover - compiled
 
 def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     """(sin x, cos x) of an array (any shape, rad), C-contiguous float64 results."""
-    a = np.asarray(x, dtype=float)
-    flat = np.ascontiguousarray(a.reshape(-1))
+    a = x if isinstance(x, np.ndarray) and x.dtype == np.float64 else np.asarray(x, dtype=float)
+    flat = a.reshape(-1) if a.flags.c_contiguous else np.ascontiguousarray(a).reshape(-1)
     s, c = np.empty_like(flat), np.empty_like(flat)
     if _sincos_rows(flat, s, c):
         far = ~(np.abs(flat) < _SINCOS_MAX)  # large, infinite or NaN: libm
