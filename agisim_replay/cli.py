@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--start", type=float, dest="start_s", metavar="S", help="skip the first S seconds of the stream")
     p.add_argument("--duration", type=float, dest="duration_s", metavar="S", help="simulate at most S seconds")
-    p.add_argument("--chunk", type=float, dest="chunk_s", metavar="S", help="chunk length in seconds (default 10)")
+    p.add_argument("--chunk", type=float, dest="chunk_s", metavar="S", help="chunk length in seconds (default 20)")
     p.add_argument("--overwrite", action="store_true", default=None, help="replace existing output files")
     p.add_argument("--quiet", "-q", action="store_true", default=None, help="no progress bar or notes")
     p.add_argument("--realtime", action="store_true", default=None, help="pace the stream to wall-clock time")

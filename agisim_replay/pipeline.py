@@ -66,7 +66,7 @@ class RunConfig:
     seed: int = 0
     start_s: float | None = None
     duration_s: float | None = None
-    chunk_s: float = 10.0
+    chunk_s: float = 20.0  # measured fastest (10 s: -5 to -9 %, 40 s: slower again, cache misses)
     overwrite: bool = False
     quiet: bool = False
     realtime: bool = False
