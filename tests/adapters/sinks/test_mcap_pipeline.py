@@ -199,6 +199,9 @@ def test_sigint_leaves_a_finished_file(tmp_path):
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        # a harness started in the background (nohup, `&`) ignores SIGINT, and the child would
+        # inherit that; restore the default so that Python installs its KeyboardInterrupt handler
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 60
