@@ -23,11 +23,23 @@ SINE_DEFAULTS: dict[str, float] = {
 }
 
 
-def _check_options(options: dict[str, Any], allowed: set[str], who: str) -> None:
+def check_options(options: dict[str, Any], allowed: set[str], who: str) -> None:
+    """UsageError naming every option of profile ``who`` that is not in ``allowed``."""
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UsageError(f"unknown gimbal option(s) for {who}: {', '.join(unknown)} "
                          f"(known: {', '.join(sorted(allowed))})")
+
+
+def option_number(name: str, raw: Any) -> float:
+    """Gimbal option ``name`` as a finite float; UsageError otherwise."""
+    try:
+        v = float(raw)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"gimbal option {name} must be a number, got {raw!r}") from err
+    if not math.isfinite(v):
+        raise UsageError(f"gimbal option {name} must be finite, got {raw!r}")
+    return v
 
 
 class SineProfile(GimbalProfile):
@@ -40,14 +52,9 @@ class SineProfile(GimbalProfile):
     def __init__(self, arg: str, options: dict[str, Any]) -> None:
         opts = dict(SINE_DEFAULTS)
         allowed = set(SINE_DEFAULTS) | {k.replace("_rad", "_deg") for k in SINE_DEFAULTS if k.endswith("_rad")}
-        _check_options(options, allowed, "sine")
+        check_options(options, allowed, "sine")
         for k, v in options.items():
-            try:
-                val = float(v)
-            except (TypeError, ValueError) as err:
-                raise UsageError(f"gimbal option {k} must be a number, got {v!r}") from err
-            if not math.isfinite(val):
-                raise UsageError(f"gimbal option {k} must be finite, got {v!r}")
+            val = option_number(k, v)
             if k.endswith("_deg"):
                 opts[k.replace("_deg", "_rad")] = math.radians(val)
             else:
@@ -71,7 +78,7 @@ class FixedProfile(GimbalProfile):
     """``fixed:PAN,TILT,ROLL`` in degrees: constant angles."""
 
     def __init__(self, arg: str, options: dict[str, Any]) -> None:
-        _check_options(options, set(), "fixed")
+        check_options(options, set(), "fixed")
         try:
             vals = [float(x) for x in arg.split(",")]
         except ValueError as err:
@@ -90,7 +97,7 @@ class OffProfile(FixedProfile):
     """``off``: zero angles (the IMU is parallel to the platform body)."""
 
     def __init__(self, arg: str, options: dict[str, Any]) -> None:
-        _check_options(options, set(), "off")
+        check_options(options, set(), "off")
         self.theta = np.zeros(3)
 
 
@@ -98,7 +105,7 @@ class SourceProfile(GimbalProfile):
     """``source``: the angles the source carries (log MOUNT_STATUS/MNT, CSV pan/tilt/groll)."""
 
     def __init__(self, arg: str, options: dict[str, Any]) -> None:
-        _check_options(options, set(), "source")
+        check_options(options, set(), "source")
 
     def angles(self, t_rel_s: Array, platform: PlatformState, trajectory: Trajectory) -> GimbalAngles:
         g = trajectory.gimbal(platform.t_s)

@@ -43,6 +43,7 @@ from ..errors import UsageError
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, PlatformState, PoseTruth
 from . import earth
+from .gimbal_profiles import check_options
 from .rotation import cross
 
 Array = np.ndarray
@@ -444,13 +445,6 @@ def parse_roll_mode(raw: Any) -> str:
     if raw not in ("zero", "horizon"):
         raise UsageError(f"gimbal option roll must be 'zero' or 'horizon', got {raw!r}")
     return str(raw)
-
-
-def check_options(options: dict[str, Any], allowed: set[str], who: str) -> None:
-    unknown = sorted(set(options) - allowed)
-    if unknown:
-        raise UsageError(f"unknown gimbal option(s) for {who}: {', '.join(unknown)} "
-                         f"(known: {', '.join(sorted(allowed))})")
 
 
 def pointing_error(imu: PoseTruth, target_e: Array, sensor_axis_bI: Array) -> Array:

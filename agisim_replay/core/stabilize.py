@@ -57,12 +57,12 @@ from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, ImuSignals, PlatformState, PoseTruth
 from . import earth
 from .gimbal import exact_chain
+from .gimbal_profiles import check_options, option_number
 from .imu_errors import ErrorCarry, ImuErrorModel, apply_errors
 from .kinematics import exact_rates, integrate_lobatto, interior_node_times
 from .pointing import (
     PanCarry,
     PointingSetup,
-    check_options,
     parse_axis,
     parse_roll_mode,
     parse_target,
@@ -94,14 +94,7 @@ def _vec(options: dict[str, Any], name: str, default: float) -> Array:
 
 
 def _scalar(options: dict[str, Any], name: str, default: float) -> float:
-    raw = options.get(name, default)
-    try:
-        v = float(raw)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"gimbal option {name} must be a number, got {raw!r}") from err
-    if not math.isfinite(v):
-        raise UsageError(f"gimbal option {name} must be finite, got {raw!r}")
-    return v
+    return option_number(name, options.get(name, default))
 
 
 @dataclass(frozen=True)
