@@ -68,6 +68,8 @@ from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
+from ._options import as_bool, as_choice, as_nonnegative_float, as_positive_float, as_vector, collect_options
+
 MAGIC_16 = 18458
 MAGIC_32 = 29569
 SERVO_PACKET_16 = struct.Struct("<HHI16H")  # 40 bytes: the C struct has no padding
@@ -113,80 +115,6 @@ def listen_socket(kind: str, host: str, port: int, peer: str) -> socket.socket:
         hint = " (another simulator or bridge running?)" if err.errno == errno.EADDRINUSE else ""
         raise SinkError(f"cannot listen for {peer} on {kind.upper()} {host}:{port}: {why}{hint}") from err
     return sock
-
-
-def as_bool(value: Any, name: str) -> bool:
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off", ""):
-        return False
-    raise UsageError(f"option {name} must be true or false, got {value!r}")
-
-
-def as_positive_float(value: Any, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"option {name} must be a number, got {value!r}") from err
-    if not math.isfinite(out) or out <= 0:
-        raise UsageError(f"option {name} must be a positive number, got {value!r}")
-    return out
-
-
-def as_nonnegative_float(value: Any, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"option {name} must be a number, got {value!r}") from err
-    if not math.isfinite(out) or out < 0:
-        raise UsageError(f"option {name} must be a number >= 0, got {value!r}")
-    return out
-
-
-def as_vector(value: Any, name: str, n: int = 3) -> Array:
-    items = value.split(",") if isinstance(value, str) else list(value)
-    try:
-        out = np.array([float(v) for v in items], dtype=float)
-    except (TypeError, ValueError) as err:
-        raise UsageError(
-            f"option {name} must be {n} comma-separated numbers, got {value!r}"
-        ) from err
-    if out.shape != (n,) or not np.all(np.isfinite(out)):
-        raise UsageError(f"option {name} must be {n} comma-separated numbers, got {value!r}")
-    return out
-
-
-def as_choice(choices: tuple[str, ...]) -> Callable[[Any, str], str]:
-    def conv(value: Any, name: str) -> str:
-        text = str(value).strip().lower()
-        if text not in choices:
-            raise UsageError(f"option {name} must be one of {', '.join(choices)}, got {value!r}")
-        return text
-
-    return conv
-
-
-def collect_options(
-    spec: dict[str, tuple[Callable[[Any, str], Any], Any]],
-    query: dict[str, str],
-    options: dict[str, Any],
-    where: str,
-) -> dict[str, Any]:
-    """Merge config options and URL query (the URL wins); unknown keys are a UsageError."""
-    merged = {k: v for k, v in options.items() if k not in ("overwrite", "quiet")}
-    merged.update(query)
-    unknown = sorted(set(merged) - set(spec))
-    if unknown:
-        raise UsageError(
-            f"unknown option(s) {', '.join(unknown)} for {where} (known: {', '.join(sorted(spec))})"
-        )
-    out: dict[str, Any] = {}
-    for key, (conv, default) in spec.items():
-        out[key] = conv(merged[key], key) if key in merged else default
-    return out
 
 
 wgs84_radii = radii  #: (R_N, R_E) at a geodetic latitude (the core's WGS84 model)

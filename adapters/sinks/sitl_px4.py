@@ -50,20 +50,13 @@ from typing import Any
 
 import numpy as np
 
+from agisim_replay.core.rotation import dcm_to_quat
 from agisim_replay.errors import PluginError, SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from .sitl_ardupilot import (
-    as_bool,
-    as_choice,
-    as_positive_float,
-    check_finite,
-    collect_options,
-    dcm_to_quat,
-    listen_socket,
-    parse_endpoint,
-)
+from ._options import as_bool, as_choice, as_positive_float, collect_options
+from .sitl_ardupilot import check_finite, listen_socket, parse_endpoint
 
 Array = np.ndarray
 
