@@ -41,7 +41,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from agisim_replay.errors import InputError, SourceError, UsageError
-from agisim_replay.plugins import Segment, Trajectory
+from agisim_replay.plugins import Segment, Trajectory, TruthSource
 
 Array = np.ndarray
 
@@ -456,6 +456,23 @@ def build_segments(nav: NavLog, opts: LogOptions) -> Iterator[Segment]:
         if len(pieces) > 1:
             label += f" (segment {k + 1}/{len(pieces)})"
         yield Segment(t0_ns=nav.t0_ns, pieces=iter([fit_piece(p, opts)]), label=label)
+
+
+class LogSource(TruthSource):
+    """What the log replays share as a TruthSource: the subclass parses ``path`` into ``nav``
+    with ``opts`` and names its ``FORMAT``."""
+
+    FORMAT = ""
+    path: str
+    opts: LogOptions
+    nav: NavLog
+
+    def segments(self) -> Iterator[Segment]:
+        yield from build_segments(self.nav, self.opts)
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
+                "truth": self.opts.truth, "notes": list(self.nav.notes)}
 
 
 def one_line(err: BaseException, limit: int = 160) -> str:

@@ -46,7 +46,6 @@ from typing import Any
 import numpy as np
 
 from agisim_replay.errors import SourceError, UsageError
-from agisim_replay.plugins import Segment, TruthSource
 
 from . import _logcommon as lc
 
@@ -214,12 +213,13 @@ def _trim_matrix(trim_x: float, trim_y: float) -> np.ndarray:
     return lc.euler_deg_to_dcm(np.degrees([trim_x]), np.degrees([trim_y]), [0.0])[0]
 
 
-class DataflashSource(TruthSource):
+class DataflashSource(lc.LogSource):
     """ArduPilot DataFlash log replay (see the module docstring for what comes from where).
 
     Own options: ``ekf_core`` (int or None), ``attitude`` ("att", "ekf", "ahr2").
     """
 
+    FORMAT = "dataflash"
     OWN = {"ekf_core": None, "attitude": "att"}
 
     def __init__(self, spec: str, options: dict[str, Any]) -> None:
@@ -254,13 +254,6 @@ class DataflashSource(TruthSource):
             )
 
     # -- TruthSource
-    def segments(self) -> Iterator[Segment]:
-        yield from lc.build_segments(self.nav, self.opts)
-
-    def describe(self) -> dict[str, Any]:
-        return {"name": self.path, "sha256": lc.file_sha256(self.path), "format": "dataflash",
-                "truth": self.opts.truth, "notes": list(self.nav.notes)}
-
     def close(self) -> None:
         self.df.close()
 

@@ -36,13 +36,11 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
 from agisim_replay.errors import SourceError
-from agisim_replay.plugins import Segment, TruthSource
 
 from . import _logcommon as lc
 
@@ -150,9 +148,10 @@ class TlogFile:
         return 0 if tab is None else len(tab["_t_us"])
 
 
-class TlogSource(TruthSource):
+class TlogSource(lc.LogSource):
     """MAVLink ``.tlog`` replay (see the module docstring for what comes from where)."""
 
+    FORMAT = "tlog"
     OWN: dict[str, Any] = {}
 
     def __init__(self, spec: str, options: dict[str, Any]) -> None:
@@ -170,14 +169,6 @@ class TlogSource(TruthSource):
                 "%s: no complete message after byte %d of %d (log cut?); replaying up to t=%.3f s",
                 self.name, self.tl.truncated_at, self.tl.size, float(self.nav.att.t_s[-1]),
             )
-
-    # -- TruthSource
-    def segments(self) -> Iterator[Segment]:
-        yield from lc.build_segments(self.nav, self.opts)
-
-    def describe(self) -> dict[str, Any]:
-        return {"name": self.path, "sha256": lc.file_sha256(self.path), "format": "tlog",
-                "truth": self.opts.truth, "notes": list(self.nav.notes)}
 
     # -- parsing
     def _select_vehicle(self) -> None:

@@ -30,13 +30,11 @@ from __future__ import annotations
 import contextlib
 import io
 import struct
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
 from agisim_replay.errors import InputError, SourceError
-from agisim_replay.plugins import Segment, TruthSource
 
 from . import _logcommon as lc
 
@@ -59,9 +57,10 @@ def _cut_offset(path: str) -> int | None:
     return ofs if ofs < size else None
 
 
-class UlogSource(TruthSource):
+class UlogSource(lc.LogSource):
     """PX4 ULog replay (see the module docstring for what comes from where)."""
 
+    FORMAT = "ulog"
     OWN: dict[str, Any] = {}
 
     def __init__(self, spec: str, options: dict[str, Any]) -> None:
@@ -93,14 +92,6 @@ class UlogSource(TruthSource):
             where = f" at byte {cut}" if cut is not None else ""
             lc.log.warning("%s: the log is corrupt or cut%s; replaying what was read (up to t=%.3f s)",
                            self.name, where, float(self.nav.att.t_s[-1]))
-
-    # -- TruthSource
-    def segments(self) -> Iterator[Segment]:
-        yield from lc.build_segments(self.nav, self.opts)
-
-    def describe(self) -> dict[str, Any]:
-        return {"name": self.path, "sha256": lc.file_sha256(self.path), "format": "ulog",
-                "truth": self.opts.truth, "notes": list(self.nav.notes)}
 
     # -- parsing
     def _set_clock(self) -> None:
