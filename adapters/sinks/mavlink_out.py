@@ -244,7 +244,17 @@ def _oserror_line(err: OSError) -> str:
     return err.strerror or str(err) or type(err).__name__
 
 
-class _UdpOut(_Transport):
+class _SocketTransport(_Transport):
+    sock: socket.socket | None = None
+
+    def close(self, status: str) -> str | None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+        return None
+
+
+class _UdpOut(_SocketTransport):
     def __init__(self, host: str, port: int, target: str) -> None:
         self.host, self.port, self.target = host, port, target
         self.label = f"udpout {host}:{port}"
@@ -276,11 +286,6 @@ class _UdpOut(_Transport):
             except OSError as err:
                 raise link_lost(f"{self.target}: cannot send: {_oserror_line(err)}") from err
 
-    def close(self, status: str) -> str | None:
-        if self.sock is not None:
-            self.sock.close()
-            self.sock = None
-        return None
 
 
 def _bind(fam: int, typ: int, addr: Any, target: str) -> socket.socket:
@@ -297,7 +302,7 @@ def _bind(fam: int, typ: int, addr: Any, target: str) -> socket.socket:
     return sock
 
 
-class _UdpIn(_Transport):
+class _UdpIn(_SocketTransport):
     def __init__(self, host: str, port: int, target: str, wait: float | None) -> None:
         self.host, self.port, self.target, self.wait = host, port, target, wait
         self.label = f"udpin {host}:{port}"
@@ -346,15 +351,9 @@ class _UdpIn(_Transport):
             except OSError as err:
                 raise link_lost(f"{self.target}: cannot send: {_oserror_line(err)}") from err
 
-    def close(self, status: str) -> str | None:
-        if self.sock is not None:
-            self.sock.close()
-            self.sock = None
-        return None
 
 
-class _TcpBase(_Transport):
-    sock: socket.socket | None = None
+class _TcpBase(_SocketTransport):
     peer_label = ""
     target = ""
 
