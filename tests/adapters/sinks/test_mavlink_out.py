@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import threading
 import time
 from pathlib import Path
@@ -13,7 +14,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agisim_replay.errors import SinkError, UsageError
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
+
+from helpers.net import free_port  # noqa: E402
+
+from agisim_replay.errors import SinkError, UsageError  # noqa: E402
 from agisim_replay.plugins import make_sink
 from agisim_replay.records import (
     GimbalGeometry,
@@ -297,12 +302,6 @@ def test_config_options_table(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- network
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _decode_stream(data: bytes) -> list:
     mav = mav2.MAVLink(None)
     mav.robust_parsing = False
@@ -384,7 +383,7 @@ def test_tcp_client_to_listener(chunks: list[ImuChunk]) -> None:
 
 
 def test_tcpin_serves_client(chunks: list[ImuChunk]) -> None:
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     data: list[bytes] = []
 
     def client() -> None:
@@ -406,7 +405,7 @@ def test_tcpin_serves_client(chunks: list[ImuChunk]) -> None:
 
 
 def test_udpin_answers_peer(chunks: list[ImuChunk]) -> None:
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     peer.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     peer.bind(("127.0.0.1", 0))
@@ -465,7 +464,7 @@ def test_serial_pty(chunks: list[ImuChunk]) -> None:
 
 # ---------------------------------------------------------------- bad peers
 def test_tcp_connection_refused_one_line() -> None:
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     sink = make_sink(f"mavlink+tcp://127.0.0.1:{port}", {"overwrite": False, "quiet": True})
     with pytest.raises(SinkError, match="connection refused") as ei:
         sink.open(make_info(RATE))
@@ -522,7 +521,7 @@ def test_peer_closes_tcp() -> None:
 
 
 def test_tcpin_no_client_times_out() -> None:
-    port = _free_port(socket.SOCK_STREAM)
+    port = free_port(socket.SOCK_STREAM)
     sink = make_sink(f"mavlink+tcpin://127.0.0.1:{port}?wait=0.2",
                      {"overwrite": False, "quiet": True})
     with pytest.raises(SinkError, match="no client connected within 0.2 s"):
@@ -724,7 +723,7 @@ def test_codec_property(name: str, version: int, seed: int, zero_frac: float, se
 
 
 def test_udpin_without_peer_drops_and_says_so() -> None:
-    port = _free_port(socket.SOCK_DGRAM)
+    port = free_port(socket.SOCK_DGRAM)
     msg = run_sink(f"mavlink+udpin://127.0.0.1:{port}?wait=0", [make_chunk(10, RATE)], RATE)
     assert msg is not None and "11 dropped while no peer was connected" in msg
 

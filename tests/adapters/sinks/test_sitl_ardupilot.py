@@ -22,6 +22,7 @@ from agisim_replay.adapters.sinks.sitl_ardupilot import (  # noqa: E402
     decode_servo_packet,
 )
 from helpers.background import run_in_background  # noqa: E402
+from helpers.net import free_port  # noqa: E402
 from peers.ardupilot_sitl import ArduPilotSitlPeer, SimJsonReceiver, parse_sensors  # noqa: E402
 from peers.chunks import make_chunk  # noqa: E402
 
@@ -364,16 +365,10 @@ def test_dcm_to_quat_round_trip_all_branches() -> None:
     np.testing.assert_allclose(back, q_pos, atol=1e-12)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path) -> None:
     from agisim_replay.pipeline import RunConfig
 
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(npz)],

@@ -24,6 +24,7 @@ from agisim_replay.adapters.sinks.sitl_px4 import (  # noqa: E402
     isa,
 )
 from helpers.background import run_in_background  # noqa: E402
+from helpers.net import free_port  # noqa: E402
 from peers.chunks import make_chunk  # noqa: E402
 from peers.px4_sitl import Px4SitlPeer  # noqa: E402
 
@@ -319,16 +320,10 @@ def test_registry_and_config_section() -> None:
     assert (default.host, default.port) == ("127.0.0.1", 4560)
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path) -> None:
     from agisim_replay.pipeline import RunConfig
 
-    port = free_tcp_port()
+    port = free_port()
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+px4://127.0.0.1:{port}", str(npz)],
@@ -376,7 +371,7 @@ def test_virtual_gnss_fixes_go_out_as_hil_gps(tmp_path: Path) -> None:
     """With --gnss the bridge sends the run's virtual fixes (one HIL_GPS per fix), not truth."""
     from agisim_replay.pipeline import RunConfig
 
-    port = free_tcp_port()
+    port = free_port()
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+px4://127.0.0.1:{port}", str(npz)],
