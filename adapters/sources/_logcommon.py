@@ -324,8 +324,7 @@ def consistent_position(t_s: Array, llh: Array, v_n: Array, blend_hz: float = PO
     from agisim_replay.core import earth
 
     lat, lon, h = llh[:, 0], llh[:, 1], llh[:, 2]
-    r_log = earth.geodetic_to_ecef(lat, lon, h)
-    v_e = np.einsum("nij,nj->ni", earth.C_n_e(lat, lon), v_n)
+    r_log, v_e = earth.ecef_position_velocity(lat, lon, h, v_n)
     dt = np.diff(t_s)[:, None]
     r_int = r_log[0] + np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (v_e[1:] + v_e[:-1]) * dt, axis=0)])
     d = r_log - r_int

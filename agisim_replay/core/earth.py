@@ -10,7 +10,6 @@ import numpy as np
 import numpy.typing as npt
 
 from .jit import kernel, sincos
-from .rotation import mv
 
 Array = np.ndarray
 
@@ -202,5 +201,5 @@ def _ecef_pv_rows(s_lat, c_lat, s_lon, c_lon, h, v, r_e, v_e):  # pragma: no cov
 
 def ecef_pose(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array, C_b_n: Array) -> tuple[Array, Array, Array]:
     """Geodetic pose -> (r_e (N, 3), v_e (N, 3), C_b_e (N, 3, 3))."""
-    Cne = C_n_e(lat_rad, lon_rad)
-    return geodetic_to_ecef(lat_rad, lon_rad, h_m), mv(Cne, v_n), Cne @ C_b_n
+    r_e, v_e = ecef_position_velocity(lat_rad, lon_rad, h_m, v_n)
+    return r_e, v_e, C_n_e(lat_rad, lon_rad) @ C_b_n
