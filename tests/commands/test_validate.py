@@ -3,25 +3,20 @@
 from __future__ import annotations
 
 import json
-from html.parser import HTMLParser
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
+
+from helpers.html import image_sources  # noqa: E402
 
 from agisim_replay.cli import main
 from agisim_replay.validation import RMSE_KEYS
 
 SRC = "synthetic:turn?duration=40"
-
-
-class _Imgs(HTMLParser):
-    def __init__(self) -> None:
-        super().__init__()
-        self.src: list[str] = []
-
-    def handle_starttag(self, tag, attrs):
-        if tag == "img":
-            self.src.append(dict(attrs)["src"])
 
 
 def test_json_and_report(tmp_path, capsys):
@@ -52,10 +47,9 @@ def test_json_and_report(tmp_path, capsys):
     assert res["gimbal_on"]["rmse"] != res["gimbal_off"]["rmse"]
 
     page = (rep / "index.html").read_text(encoding="utf-8")
-    p = _Imgs()
-    p.feed(page)
-    assert len(p.src) >= 4
-    for src in p.src:
+    srcs = image_sources(page)
+    assert len(srcs) >= 4
+    for src in srcs:
         img = mpimg.imread(rep / src)            # exists and decodes as PNG
         assert img.shape[0] > 100 and float(np.std(img[..., :3])) > 0.01
     assert "Table 4" in page and "paper" in page

@@ -3,11 +3,15 @@ the folder appears atomically and is not overwritten unless asked."""
 
 from __future__ import annotations
 
-from html.parser import HTMLParser
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
+
+from helpers.html import image_sources  # noqa: E402
 
 from agisim_replay.errors import SinkError
 from agisim_replay.validation.report import (
@@ -18,33 +22,22 @@ from agisim_replay.validation.report import (
 )
 
 
-class _Imgs(HTMLParser):
-    def __init__(self) -> None:
-        super().__init__()
-        self.src: list[str] = []
-
-    def handle_starttag(self, tag, attrs):
-        if tag == "img":
-            self.src.append(dict(attrs)["src"])
-
-
 def check_report(folder: Path) -> list[str]:
     """Every <img> in index.html exists, is a PNG that decodes to a non-blank image."""
     import matplotlib.image as mpimg
 
     page = (folder / "index.html").read_text(encoding="utf-8")
     assert page.lstrip().lower().startswith("<!doctype html>") and "</html>" in page
-    p = _Imgs()
-    p.feed(page)
-    assert p.src, "no images referenced"
-    for src in p.src:
+    srcs = image_sources(page)
+    assert srcs, "no images referenced"
+    for src in srcs:
         f = folder / src
         assert f.is_file(), src
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", src
         img = mpimg.imread(f)
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
         assert float(np.std(img[..., :3])) > 0.01, f"{src} looks blank"
-    return p.src
+    return srcs
 
 
 def test_allan_report(tmp_path):
