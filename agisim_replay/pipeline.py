@@ -145,7 +145,7 @@ def _pose(lat: Array, lon: Array, h: Array, v_n: Array, C_b_n: Array) -> PoseTru
 
 
 def _pose_from_state(s: PlatformState) -> PoseTruth:
-    return _pose(*earth.ned_pose(s.r_e, s.v_e, s.C_b_e))
+    return _pose(*earth.state_ned_pose(s))
 
 
 def _geo_to_ecef(p: Any) -> tuple[Array, Array]:

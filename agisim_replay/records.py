@@ -29,6 +29,9 @@ class PlatformState:
     C_b_e      (N, 3, 3) DCM frame -> ECEF
     omega_eb_b (N, 3)    rad/s, angular rate w.r.t. the earth, resolved in the frame
     alpha_eb_b (N, 3)    rad/s², d/dt omega_eb_b
+    geodetic             the same pose in geodetic form, when the source computed the state from
+                         it (:class:`GeodeticPose`); None otherwise. Stages that need the NED
+                         pose take it from here instead of converting r_e, v_e, C_b_e back.
     """
 
     t_s: Array
@@ -38,14 +41,31 @@ class PlatformState:
     C_b_e: Array
     omega_eb_b: Array
     alpha_eb_b: Array
+    geodetic: GeodeticPose | None = None
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
 
     def take(self, idx: Any) -> PlatformState:
         """Rows ``idx`` of every field (a slice, an index array or a boolean mask)."""
+        geo = None if self.geodetic is None else GeodeticPose(*(x[idx] for x in self.geodetic.as_tuple()))
         return PlatformState(self.t_s[idx], self.r_e[idx], self.v_e[idx], self.a_e[idx], self.C_b_e[idx],
-                             self.omega_eb_b[idx], self.alpha_eb_b[idx])
+                             self.omega_eb_b[idx], self.alpha_eb_b[idx], geo)
+
+
+@dataclass(frozen=True)
+class GeodeticPose:
+    """A frame's pose in geodetic form: lat_rad, lon_rad (N,) rad, h_m (N,) m (ellipsoidal),
+    v_eb_n (N, 3) m/s NED, C_b_n (N, 3, 3) body -> NED."""
+
+    lat_rad: Array
+    lon_rad: Array
+    h_m: Array
+    v_eb_n: Array
+    C_b_n: Array
+
+    def as_tuple(self) -> tuple[Array, Array, Array, Array, Array]:
+        return self.lat_rad, self.lon_rad, self.h_m, self.v_eb_n, self.C_b_n
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from ..records import PlatformState
 from .jit import kernel, sincos
 
 Array = np.ndarray
@@ -175,6 +176,14 @@ def _ned_pose_rows(r, v, C, num_, p_, h, v_n, C_b_n):  # pragma: no cover - comp
             v_n[k, i] = u[0] * v[k, 0] + u[1] * v[k, 1] + u[2] * v[k, 2]
             for j in range(3):
                 C_b_n[k, i, j] = u[0] * C[k, 0, j] + u[1] * C[k, 1, j] + u[2] * C[k, 2, j]
+
+
+def state_ned_pose(s: PlatformState) -> tuple[Array, Array, Array, Array, Array]:
+    """:func:`ned_pose` of a state: the geodetic pose its source computed it from, if it
+    carries one (exact; no conversion), else converted from r_e, v_e and C_b_e."""
+    if s.geodetic is not None:
+        return s.geodetic.as_tuple()
+    return ned_pose(s.r_e, s.v_e, s.C_b_e)
 
 
 def ecef_position_velocity(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array) -> tuple[Array, Array]:

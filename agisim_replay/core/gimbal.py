@@ -144,7 +144,7 @@ class GeoPose:
 
 def geo_pose_from_state(s: PlatformState) -> GeoPose:
     """ECEF state -> the paper's geodetic pose of the same frame."""
-    lat, lon, h, v_n, C_b_n = earth.ned_pose(s.r_e, s.v_e, s.C_b_e)
+    lat, lon, h, v_n, C_b_n = earth.state_ned_pose(s)
     return GeoPose(lat, lon, h, v_n, C_b_n, s.C_b_e)
 
 
@@ -280,8 +280,27 @@ def dcm_pair_rate(C_now, C_old, dt_s: float, threshold: float) -> tuple[float, f
     d12 = a01 * b02 + a11 * b12 + a21 * b22
     d21 = a02 * b01 + a12 * b11 + a22 * b21
     tr = (a00 * b00 + a10 * b10 + a20 * b20) + (a01 * b01 + a11 * b11 + a21 * b21) + (a02 * b02 + a12 * b12 + a22 * b22)
-    sc = np.arccos(min(max(0.5 * (tr - 1.0), -1.0), 1.0))
+    c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)  # cos(sc)
     scale = 0.5 / dt_s
-    if sc > threshold:
-        scale *= sc / np.sin(sc)
+    x = 1.0 - c
+    if x < _SERIES_X:  # small angle: sc/sin(sc) by its series, no arccos or sin (hot path)
+        if x > 0.5 * threshold * threshold:  # sc > threshold (sc² = 2x to rounding here)
+            scale *= angle_over_sin(x)
+    else:
+        sc = np.arccos(c)
+        if sc > threshold:
+            scale *= sc / np.sin(sc)
     return (d12 - d21) * scale, (d20 - d02) * scale, (d01 - d10) * scale
+
+
+#: below x = 1 - cos(sc) = 1e-3 (sc < 0.0447 rad) :func:`angle_over_sin`'s series is exact to
+#: rounding: the first dropped terms are 16x⁵/1575 < 1e-17 in sc² and 73sc¹⁰/3421440 < 1e-18
+_SERIES_X = 1e-3
+
+
+@kernel
+def angle_over_sin(x: float) -> float:  # pragma: no cover - compiled
+    """sc / sin(sc) for sc = arccos(1 - x), 0 <= x < 1e-3, by series: sc² = 2 Σ (2x)^n /
+    (n² C(2n, n)) (arccos through arcsin²), then sc/sin(sc) = 1 + sc²/6 + 7sc⁴/360 + …"""
+    u = x * (2.0 + x * (1.0 / 3.0 + x * (4.0 / 45.0 + x * (1.0 / 35.0))))
+    return 1.0 + u * (1.0 / 6.0 + u * (7.0 / 360.0 + u * (31.0 / 15120.0 + u * (127.0 / 604800.0))))

@@ -67,6 +67,23 @@ def _lobatto_rows(start, interior, end, dt_s, wt, out):  # pragma: no cover - co
                                 + wt[3] * end[k, m]) / 2.0
 
 
+@kernel
+def rodrigues_terms(mag2: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    """(1 - cos m) / m² and (1 - sin(m)/m) / m² for m = sqrt(mag2) (rad), both 0 for m <= 1e-8
+    (eq 14's epsilon). Below m = 0.1 by their series, exact to rounding there (the first dropped
+    terms, m¹⁰/12! and m¹⁰/13!, are < 5e-19 of the sums) and free of the direct forms'
+    cancellation (a relative error of ~1e-16/m²); no sin or cos on the hot path."""
+    if mag2 <= 1e-16:
+        return 0.0, 0.0
+    if mag2 < 1e-2:
+        u = mag2
+        c1 = 0.5 - u * (1.0 / 24.0 - u * (1.0 / 720.0 - u * (1.0 / 40320.0 - u * (1.0 / 3628800.0))))
+        c2 = 1.0 / 6.0 - u * (1.0 / 120.0 - u * (1.0 / 5040.0 - u * (1.0 / 362880.0 - u * (1.0 / 39916800.0))))
+        return c1, c2
+    mag = np.sqrt(mag2)
+    return (1.0 - np.cos(mag)) / mag2, (1.0 - np.sin(mag) / mag) / mag2
+
+
 def paper_kinematics(
     C_b_e: Array, v_e: Array, r_e: Array, prev: tuple[Array, Array, Array], dt_s: float
 ) -> tuple[Array, Array]:
@@ -101,11 +118,7 @@ def _paper_kinematics_rows(C, v, r, C0, v0, r0, dt_s, f, w):  # pragma: no cover
         fy = (v[k, 1] - vo1) / dt_s - gy + 2.0 * OMEGA_IE * vo0
         fz = (v[k, 2] - vo2) / dt_s - gz
         mag2 = ax * ax + ay * ay + az * az
-        mag = np.sqrt(mag2)
-        c1, c2 = 0.0, 0.0
-        if mag > 1e-8:
-            c1 = (1.0 - np.cos(mag)) / mag2
-            c2 = (1.0 - np.sin(mag) / mag) / mag2
+        c1, c2 = rodrigues_terms(mag2)
         # eq (15): C_avg = I + c1 A + c2 A², with A² = alpha alpha^T - |alpha|² I for A = [alpha ×]
         d = 1.0 - c2 * mag2
         B = (d + c2 * ax * ax, -c1 * az + c2 * ax * ay, c1 * ay + c2 * ax * az,

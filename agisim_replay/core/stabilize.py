@@ -208,7 +208,7 @@ def C_gR_bc(theta: Array) -> Array:
 
 def nav_rate_n(st: PlatformState) -> tuple[Array, Array]:
     """(C_bc_n (N, 3, 3), omega_in_n (N, 3) rad/s) of the platform's navigation solution."""
-    lat, lon, h, v_n, C_bc_n = earth.ned_pose(st.r_e, st.v_e, st.C_b_e)
+    lat, lon, h, v_n, C_bc_n = earth.state_ned_pose(st)
     R_N, R_E = earth.radii(lat)
     w = np.stack([
         earth.OMEGA_IE * np.cos(lat) + v_n[:, 1] / (R_E + h),
@@ -335,7 +335,7 @@ class StabilizeProfile(GimbalProfile):
         cmd, pc, cp = self._command(st0, prev.pan_carry if prev else PanCarry(), prev.cmd_pan if prev else 0.0)
         th = cmd.theta[0].tolist()
         v = cmd.theta_dot[0].tolist()
-        C_true = (earth.ned_pose(st0.r_e, st0.v_e, st0.C_b_e)[4] @ C_gR_bc(cmd.theta) @ self.geometry.C_bI_gR)[0]
+        C_true = (earth.state_ned_pose(st0)[4] @ C_gR_bc(cmd.theta) @ self.geometry.C_bI_gR)[0]
         self.state = LoopState(float(platform.t_s[0]), th, v, [0.0] * 3, [0.0] * 3,
                                # the integrator (if any) starts balancing the viscous friction
                                [float(self.params.viscous[j]) * v[j] if self.params.k_int[j] > 0 else 0.0

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..plugins import Trajectory
-from ..records import GimbalAngles, PlatformState
+from ..records import GeodeticPose, GimbalAngles, PlatformState
 from .earth import E2, R_0
 from .jit import kernel, sincos
 
@@ -31,13 +31,13 @@ def state_from_geodetic(t_s: Array, lat: Triple, lon: Triple, h: Triple, rpy: Tr
     """
     t = np.asarray(t_s, float)
     n = t.shape[0]
-    r_e, v_e, a_e, om, al = (np.empty((n, 3)) for _ in range(5))
-    C_b_e = np.empty((n, 3, 3))
+    r_e, v_e, a_e, om, al, v_n = (np.empty((n, 3)) for _ in range(6))
+    C_b_e, C_b_n = np.empty((n, 3, 3)), np.empty((n, 3, 3))
     geo = [_rows(x, (n,)) for x in (*lat, *lon, *h)]
     eul = [_rows(x, (n, 3)) for x in rpy]
     trig = (*sincos(geo[0]), *sincos(geo[3]), *sincos(eul[0]))  # latitude, longitude, Euler angles
-    _geodetic_state(*geo, *eul, *trig, r_e, v_e, a_e, C_b_e, om, al)
-    return PlatformState(t, r_e, v_e, a_e, C_b_e, om, al)
+    _geodetic_state(*geo, *eul, *trig, r_e, v_e, a_e, C_b_e, om, al, v_n, C_b_n)
+    return PlatformState(t, r_e, v_e, a_e, C_b_e, om, al, GeodeticPose(geo[0], geo[3], geo[6], v_n, C_b_n))
 
 
 def _rows(x: Array, shape: tuple[int, ...]) -> Array:
@@ -49,7 +49,7 @@ def _rows(x: Array, shape: tuple[int, ...]) -> Array:
 
 @kernel
 def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, edd_, sL_, cL_, sl_, cl_, se, ce,
-                    r_e, v_e, a_e, C_b_e, om, al):  # pragma: no cover - compiled
+                    r_e, v_e, a_e, C_b_e, om, al, v_n, C_b_n):  # pragma: no cover - compiled
     """Row loop of :func:`state_from_geodetic` (outputs written in place)."""
     for k in range(L_.shape[0]):
         Ld, Ldd = Ld_[k], Ldd_[k]
@@ -71,6 +71,7 @@ def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, 
         vn0 = (R_N + hh) * Ld
         vn1 = (R_E + hh) * cL * lamd
         vn2 = -hd
+        v_n[k, 0], v_n[k, 1], v_n[k, 2] = vn0, vn1, vn2
         # d/dt v_n + omega_en_n × v_n, omega_en_n = [λ' cos L, -L', -λ' sin L]
         we0, we1, we2 = lamd * cL, -Ld, -lamd * sL
         an0 = we1 * vn2 - we2 * vn1 + (dR_N * Ld + hd) * Ld + (R_N + hh) * Ldd
@@ -93,6 +94,8 @@ def _geodetic_state(L_, Ld_, Ldd_, lam_, lamd_, lamdd_, h_, hd_, hdd_, e_, ed_, 
         b00, b01, b02 = ct * cy, -cp * sy + sp * st * cy, sp * sy + cp * st * cy
         b10, b11, b12 = ct * sy, cp * cy + sp * st * sy, -sp * cy + cp * st * sy
         b20, b21, b22 = -st, sp * ct, cp * ct
+        (C_b_n[k, 0, 0], C_b_n[k, 0, 1], C_b_n[k, 0, 2], C_b_n[k, 1, 0], C_b_n[k, 1, 1], C_b_n[k, 1, 2],
+         C_b_n[k, 2, 0], C_b_n[k, 2, 1], C_b_n[k, 2, 2]) = b00, b01, b02, b10, b11, b12, b20, b21, b22
         pd, td, yd = ed_[k, 0], ed_[k, 1], ed_[k, 2]
         pdd, tdd, ydd = edd_[k, 0], edd_[k, 1], edd_[k, 2]
         wn0 = pd - st * yd

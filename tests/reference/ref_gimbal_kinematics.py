@@ -301,6 +301,25 @@ def paper_chain(plat: PaperPva, theta: np.ndarray, geom: RefGeometry,
     return frames, cur_C_e
 
 
+def _rodrigues_coefficients(mag: float) -> tuple[float, float]:
+    """Eq (15)'s (1 - cos m)/m² and (1 - sin(m)/m)/m², to full precision.
+
+    Written as the paper has them, both lose ~1e-16/m² of their value to cancellation: at
+    earth-rate-only motion (m ~ 7e-7 rad per 5 ms) that is 1e-4 relative, 1.7e-10 m/s² in f,
+    a rounding artefact larger than the comparison's tolerance. Below m = 1 they are summed
+    here from their Taylor series term by term until the terms vanish."""
+    if mag >= 1.0:
+        return (1.0 - math.cos(mag)) / mag**2, (1.0 - math.sin(mag) / mag) / mag**2
+    c1 = c2 = 0.0
+    term1, term2, k = 0.5, 1.0 / 6.0, 0  # (-1)^k m^2k / (2k+2)! and / (2k+3)!
+    while abs(term2) > 1e-40 or abs(term1) > 1e-40:
+        c1, c2 = c1 + term1, c2 + term2
+        k += 1
+        term1 *= -mag * mag / ((2 * k + 1) * (2 * k + 2))
+        term2 *= -mag * mag / ((2 * k + 2) * (2 * k + 3))
+    return c1, c2
+
+
 def paper_kinematics(dt: float, C_e: np.ndarray, C_e_old: np.ndarray, v_e: np.ndarray,
                      v_e_old: np.ndarray, r_e_old: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -317,8 +336,8 @@ def paper_kinematics(dt: float, C_e: np.ndarray, C_e_old: np.ndarray, v_e: np.nd
     mag = math.sqrt(float(alpha @ alpha))
     A = E.skew(alpha)  # eq (16)
     if mag > EPS_ALPHA:  # eq (14)-(15)
-        Cbb = (np.eye(3) + (1.0 - math.cos(mag)) / mag**2 * A
-               + (1.0 - math.sin(mag) / mag) / mag**2 * (A @ A))
+        c1, c2 = _rodrigues_coefficients(mag)
+        Cbb = np.eye(3) + c1 * A + c2 * (A @ A)
         Cbar = C_e_old @ Cbb - 0.5 * dt * Om @ C_e_old
     else:
         Cbar = C_e_old - 0.5 * dt * Om @ C_e_old
