@@ -18,7 +18,7 @@ import numpy as np
 from ..records import GimbalAngles, GimbalGeometry, PlatformState
 from . import earth
 from .earth import E2, R_0
-from .jit import kernel, mat9, mul9, sincos
+from .jit import get9, kernel, mat9, mul9, put9, sincos, sincos_into, store9
 
 Array = np.ndarray
 
@@ -185,85 +185,107 @@ def _axis_rot9(axis, c, s):  # pragma: no cover - compiled
     return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 
 
-@kernel
-def _shift_angle(x, s, c, x2):  # pragma: no cover - compiled
-    """sin and cos of x2 from those of a nearby angle x: the angle-addition identity with the
-    exact difference d = x2 - x (Sterbenz) and its Taylor series, which is exact to rounding
-    for |d| < 1e-4 rad (dropped terms < d⁴/24 ≈ 4e-18); farther, sin and cos directly."""
-    d = x2 - x
-    if abs(d) >= 1e-4:
-        return np.sin(x2), np.cos(x2)
-    d2 = d * d
-    sd, cd = d - d * d2 / 6.0, 1.0 - 0.5 * d2
-    return s * cd + c * sd, c * cd - s * sd
-
-
-@kernel
-def _paper_junction(pos, v0, v1, v2, Cn, Ce, C_old, Cl, lx, ly, lz, dt_s):  # pragma: no cover - compiled
-    """One junction on one sample's pose: pos = (lat, lon, h, sin lat, cos lat, sin lon,
-    cos lon), NED velocity, C_b1_n and C_b1_e as 9-tuples; C_old: this junction's memorised
-    C_b1_e; Cl: C_b2_b1. Returns the pose of b2."""
-    C2n = mul9(Cn, Cl)  # eq (1)
-    if lx == 0.0 and ly == 0.0 and lz == 0.0:
-        return pos, v0, v1, v2, C2n, mul9(Ce, Cl)
-    lat, lon, h, sL, cL, sO, cO = pos
-    wx, wy, wz = dcm_pair_rate(Ce, C_old, dt_s, 2e-5)  # omega_eb1_b1, eqs (5)-(8)
-    n00, n01, n02, n10, n11, n12, n20, n21, n22 = Cn
-    d = 1.0 - E2 * sL * sL
-    R_E = R_0 / np.sqrt(d)
-    R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
-    lat2 = lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + h)  # eqs (2), (4): C_b1_n l through M_p
-    lon2 = lon + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + h) * cL)
-    h2 = h - (n20 * lx + n21 * ly + n22 * lz)
-    qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx  # omega × l, eq (3)
-    v0 += n00 * qx + n01 * qy + n02 * qz
-    v1 += n10 * qx + n11 * qy + n12 * qz
-    v2 += n20 * qx + n21 * qy + n22 * qz
-    sl, cl = _shift_angle(lat, sL, cL, lat2)
-    so, co = _shift_angle(lon, sO, cO, lon2)
-    C_n_e = (-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl)
-    return (lat2, lon2, h2, sl, cl, so, co), v0, v1, v2, C2n, mul9(C_n_e, C2n)
+#: rows per block of the paper chain: its SoA work arrays (~31 doubles a row) stay in L1/L2
+_BLOCK = 256
 
 
 @kernel
 def _paper_chain_rows(lat1, lon1, h1, sL, cL, sO, cO, v1, Cn1, Ce1, s_th, c_th, levers, M, mount, prev, fresh, dt_s,
                       lat, lon, h, v_n, C_n, C_e, new_carry):  # pragma: no cover - compiled
-    # each junction's C_b1_e at the previous sample (the memorised CTMs), carried as tuples
-    m0, m1, m2, m3 = mat9(prev, 0), mat9(prev, 1), mat9(prev, 2), mat9(prev, 3)
-    Mt = mat9(M.reshape(1, 3, 3), 0)
-    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
-    for k in range(lat1.shape[0]):
-        pos = (lat1[k], lon1[k], h1[k], sL[k], cL[k], sO[k], cO[k])
-        va, vb, vc = v1[k, 0], v1[k, 1], v1[k, 2]
-        Cn, Ce = mat9(Cn1, k), mat9(Ce1, k)
-        if k == 0 and fresh:
-            m0 = Ce
-        old, m0 = m0, Ce  # pan (about z)
-        pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(2, c_th[k, 0], s_th[k, 0]), l0[0], l0[1], l0[2], dt_s)
-        if k == 0 and fresh:
-            m1 = Ce
-        old, m1 = m1, Ce  # tilt (about y)
-        pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(1, c_th[k, 1], s_th[k, 1]), l1[0], l1[1], l1[2], dt_s)
-        if k == 0 and fresh:
-            m2 = Ce
-        old, m2 = m2, Ce  # roll (about x)
-        pos, va, vb, vc, Cn, Ce = _paper_junction(
-            pos, va, vb, vc, Cn, Ce, old, _axis_rot9(0, c_th[k, 2], s_th[k, 2]), l2[0], l2[1], l2[2], dt_s)
-        if mount:  # else identity mounting at the roll origin: b_I == g_R
-            if k == 0 and fresh:
-                m3 = Ce
-            old, m3 = m3, Ce
-            pos, va, vb, vc, Cn, Ce = _paper_junction(pos, va, vb, vc, Cn, Ce, old, Mt, l3[0], l3[1], l3[2], dt_s)
-        lat[k], lon[k], h[k], v_n[k, 0], v_n[k, 1], v_n[k, 2] = pos[0], pos[1], pos[2], va, vb, vc
-        (C_n[k, 0, 0], C_n[k, 0, 1], C_n[k, 0, 2], C_n[k, 1, 0], C_n[k, 1, 1], C_n[k, 1, 2],
-         C_n[k, 2, 0], C_n[k, 2, 1], C_n[k, 2, 2]) = Cn
-        (C_e[k, 0, 0], C_e[k, 0, 1], C_e[k, 0, 2], C_e[k, 1, 0], C_e[k, 1, 1], C_e[k, 1, 2],
-         C_e[k, 2, 0], C_e[k, 2, 1], C_e[k, 2, 2]) = Ce
-    for j, m in enumerate((m0, m1, m2, m3)):
-        (new_carry[j, 0, 0], new_carry[j, 0, 1], new_carry[j, 0, 2], new_carry[j, 1, 0], new_carry[j, 1, 1],
-         new_carry[j, 1, 2], new_carry[j, 2, 0], new_carry[j, 2, 1], new_carry[j, 2, 2]) = m
+    """The chain over blocks of rows, junction by junction. A junction's rate needs only its
+    b1 frame at this sample and the previous one, not the junction's own output, so each step
+    is a loop over rows with no dependence between rows, on structure-of-arrays work arrays
+    (component-major): LLVM vectorises these loops (the per-row form was latency-bound)."""
+    n = lat1.shape[0]
+    P = np.empty((7, _BLOCK))  # b1's lat, lon, h, sin lat, cos lat, sin lon, cos lon
+    V = np.empty((3, _BLOCK))  # b1's v_n
+    Cn = np.empty((9, _BLOCK))  # b1's C_b1_n, row-major
+    Ce = np.empty((9, _BLOCK + 1))  # b1's C_b1_e; column 0: at the sample before the block
+    W = np.empty((3, _BLOCK))  # omega_eb1_b1
+    Cl = np.empty((9, _BLOCK))  # the link's C_b2_b1
+    mem = np.empty((9, 4))  # each junction's memorised C_b1_e (the last sample's), by column
+    for j in range(4):
+        put9(mem, j, mat9(prev, j))
+    n_links = 4 if mount else 3
+    for b0 in range(0, n, _BLOCK):
+        m = min(_BLOCK, n - b0)
+        for k in range(m):
+            r = b0 + k
+            P[0, k], P[1, k], P[2, k] = lat1[r], lon1[r], h1[r]
+            P[3, k], P[4, k], P[5, k], P[6, k] = sL[r], cL[r], sO[r], cO[r]
+            V[0, k], V[1, k], V[2, k] = v1[r, 0], v1[r, 1], v1[r, 2]
+            put9(Cn, k, mat9(Cn1, r))
+            put9(Ce, k + 1, mat9(Ce1, r))
+        for j in range(n_links):
+            # the memorised CTM; a fresh segment starts from the current one (zero rate)
+            put9(Ce, 0, get9(Ce, 1) if (fresh and b0 == 0) else get9(mem, j))
+            put9(mem, j, get9(Ce, m))
+            if j < 3:  # JOINT_AXES: pan about z, tilt about y, roll about x
+                for k in range(m):
+                    put9(Cl, k, _axis_rot9(2 - j, c_th[b0 + k, j], s_th[b0 + k, j]))
+            else:
+                Mt = mat9(M.reshape(1, 3, 3), 0)
+                for k in range(m):
+                    put9(Cl, k, Mt)
+            lx, ly, lz = levers[j, 0], levers[j, 1], levers[j, 2]
+            if lx == 0.0 and ly == 0.0 and lz == 0.0:  # the origin stays: C_b2_e = C_b1_e C_b2_b1
+                for k in range(m):
+                    L = get9(Cl, k)
+                    put9(Cn, k, mul9(get9(Cn, k), L))  # eq (1)
+                    put9(Ce, k + 1, mul9(get9(Ce, k + 1), L))
+            else:
+                _rates_block(Ce, m, dt_s, W)
+                _move_block(P, V, Cn, W, m, lx, ly, lz)  # eqs (2)-(4): b2's LLA and v_n
+                sincos_into(P[0, :m], P[3, :m], P[4, :m])
+                sincos_into(P[1, :m], P[5, :m], P[6, :m])
+                for k in range(m):
+                    C2n = mul9(get9(Cn, k), get9(Cl, k))  # eq (1)
+                    sl, cl, so, co = P[3, k], P[4, k], P[5, k], P[6, k]
+                    put9(Cn, k, C2n)
+                    put9(Ce, k + 1, mul9((-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl), C2n))
+        for k in range(m):
+            r = b0 + k
+            lat[r], lon[r], h[r] = P[0, k], P[1, k], P[2, k]
+            v_n[r, 0], v_n[r, 1], v_n[r, 2] = V[0, k], V[1, k], V[2, k]
+            store9(C_n, r, get9(Cn, k))
+            store9(C_e, r, get9(Ce, k + 1))
+    for j in range(4):
+        store9(new_carry, j, get9(mem, j))
+
+
+@kernel
+def _rates_block(Ce, m, dt_s, W):  # pragma: no cover - compiled
+    """omega_eb1_b1 (eqs 5-8) of rows 0..m-1 from C_b1_e at columns k+1 (now) and k (before):
+    the series branch for every row (vectorised), then the rare wide angles again by arccos."""
+    wide = 0
+    for k in range(m):
+        sx, sy, sz, x = _skew_of_delta(get9(Ce, k + 1), get9(Ce, k))
+        scale = (0.5 / dt_s) * _small_angle_scale(x, 2e-5)
+        W[0, k], W[1, k], W[2, k] = sx * scale, sy * scale, sz * scale
+        wide += 0 if x < _SERIES_X else 1
+    if wide:
+        for k in range(m):
+            W[0, k], W[1, k], W[2, k] = dcm_pair_rate(get9(Ce, k + 1), get9(Ce, k), dt_s, 2e-5)
+
+
+@kernel
+def _move_block(P, V, Cn, W, m, lx, ly, lz):  # pragma: no cover - compiled
+    """Eqs (2)-(4) in place: b2's lat, lon, h through M_p of C_b1_n l, and eq (3) v2_n =
+    v1_n + C_b1_n (omega × l), for rows 0..m-1 (sin/cos of the new lat/lon: the caller's)."""
+    for k in range(m):
+        lat, hh, sl = P[0, k], P[2, k], P[3, k]
+        d = 1.0 - E2 * sl * sl
+        R_E = R_0 / np.sqrt(d)
+        R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
+        n00, n01, n02, n10, n11, n12, n20, n21, n22 = get9(Cn, k)
+        P[0, k] = lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + hh)
+        P[1, k] = P[1, k] + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + hh) * P[4, k])
+        P[2, k] = hh - (n20 * lx + n21 * ly + n22 * lz)
+        wx, wy, wz = W[0, k], W[1, k], W[2, k]
+        qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx
+        V[0, k] += n00 * qx + n01 * qy + n02 * qz
+        V[1, k] += n10 * qx + n11 * qy + n12 * qz
+        V[2, k] += n20 * qx + n21 * qy + n22 * qz
 
 
 @kernel
@@ -271,6 +293,21 @@ def dcm_pair_rate(C_now, C_old, dt_s: float, threshold: float) -> tuple[float, f
     """Average rate (rad/s) over ``dt_s`` from ΔC = C_now^T C_old (row-major 9-tuples; paper
     eqs 5–8, Groves' Kinematics_ECEF): the antisymmetric part of ΔC scaled by sc/sin(sc)
     where the angle sc exceeds ``threshold``."""
+    sx, sy, sz, x = _skew_of_delta(C_now, C_old)
+    scale = 0.5 / dt_s
+    if x < _SERIES_X:
+        scale *= _small_angle_scale(x, threshold)
+    else:
+        sc = np.arccos(1.0 - x)
+        if sc > threshold:
+            scale *= sc / np.sin(sc)
+    return sx * scale, sy * scale, sz * scale
+
+
+@kernel
+def _skew_of_delta(C_now, C_old):  # pragma: no cover - compiled
+    """ΔC = C_now^T C_old (9-tuples): twice its antisymmetric part (x, y, z) and x = 1 - cos(sc),
+    sc its rotation angle (cos sc = (tr ΔC - 1)/2, clamped to [-1, 1])."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = C_now
     b00, b01, b02, b10, b11, b12, b20, b21, b22 = C_old
     d01 = a00 * b01 + a10 * b11 + a20 * b21
@@ -280,17 +317,15 @@ def dcm_pair_rate(C_now, C_old, dt_s: float, threshold: float) -> tuple[float, f
     d12 = a01 * b02 + a11 * b12 + a21 * b22
     d21 = a02 * b01 + a12 * b11 + a22 * b21
     tr = (a00 * b00 + a10 * b10 + a20 * b20) + (a01 * b01 + a11 * b11 + a21 * b21) + (a02 * b02 + a12 * b12 + a22 * b22)
-    c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)  # cos(sc)
-    scale = 0.5 / dt_s
-    x = 1.0 - c
-    if x < _SERIES_X:  # small angle: sc/sin(sc) by its series, no arccos or sin (hot path)
-        if x > 0.5 * threshold * threshold:  # sc > threshold (sc² = 2x to rounding here)
-            scale *= angle_over_sin(x)
-    else:
-        sc = np.arccos(c)
-        if sc > threshold:
-            scale *= sc / np.sin(sc)
-    return (d12 - d21) * scale, (d20 - d02) * scale, (d01 - d10) * scale
+    c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)
+    return d12 - d21, d20 - d02, d01 - d10, 1.0 - c
+
+
+@kernel
+def _small_angle_scale(x, threshold):  # pragma: no cover - compiled
+    """sc/sin(sc) for x = 1 - cos(sc) < _SERIES_X, and 1 at sc <= threshold (Groves); branch
+    free (sc² = 2x to rounding at the threshold)."""
+    return angle_over_sin(x) if x > 0.5 * threshold * threshold else 1.0
 
 
 #: below x = 1 - cos(sc) = 1e-3 (sc < 0.0447 rad) :func:`angle_over_sin`'s series is exact to

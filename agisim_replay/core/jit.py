@@ -34,6 +34,24 @@ def mat9(M: Any, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
 
 
 @kernel
+def store9(M: Any, k: int, t: Any) -> None:  # pragma: no cover - compiled
+    """Row k of an (N, 3, 3) stack from a row-major 9-tuple (the inverse of :func:`mat9`)."""
+    (M[k, 0, 0], M[k, 0, 1], M[k, 0, 2], M[k, 1, 0], M[k, 1, 1], M[k, 1, 2], M[k, 2, 0], M[k, 2, 1], M[k, 2, 2]) = t
+
+
+@kernel
+def get9(S: Any, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
+    """Column k of a component-major (9, N) array (structure of arrays: vectorisable loops)."""
+    return (S[0, k], S[1, k], S[2, k], S[3, k], S[4, k], S[5, k], S[6, k], S[7, k], S[8, k])
+
+
+@kernel
+def put9(S: Any, k: int, t: Any) -> None:  # pragma: no cover - compiled
+    """Column k of a component-major (9, N) array from a 9-tuple."""
+    S[0, k], S[1, k], S[2, k], S[3, k], S[4, k], S[5, k], S[6, k], S[7, k], S[8, k] = t
+
+
+@kernel
 def mul9(A: Any, B: Any) -> tuple[float, ...]:  # pragma: no cover - compiled
     """A @ B for row-major 9-tuples."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = A
@@ -81,6 +99,15 @@ def _sincos_rows(x: Any, s: Any, c: Any) -> int:  # pragma: no cover - compiled
     return far
 
 
+@kernel
+def sincos_into(x: Any, s: Any, c: Any) -> None:  # pragma: no cover - compiled
+    """:func:`sincos` of a 1-D array into s and c, callable from kernels."""
+    if _sincos_rows(x, s, c):
+        for k in range(x.shape[0]):
+            if not abs(x[k]) < _SINCOS_MAX:
+                s[k], c[k] = np.sin(x[k]), np.cos(x[k])
+
+
 def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     """(sin x, cos x) of an array (any shape, rad), C-contiguous float64 results."""
     a = x if isinstance(x, np.ndarray) and x.dtype == np.float64 else np.asarray(x, dtype=float)
@@ -93,4 +120,4 @@ def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     return s.reshape(a.shape), c.reshape(a.shape)
 
 
-__all__ = ["kernel", "mat9", "mul9", "sincos"]
+__all__ = ["get9", "kernel", "mat9", "mul9", "put9", "sincos", "sincos_into", "store9"]
