@@ -125,14 +125,14 @@ def gravity_ecef(r_e: Array) -> Array:
 
 @kernel
 def gravity_row(x: float, y: float, z: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
-    """Groves' Gravity_ECEF at one ECEF position (m) -> g_e (m/s²); callable from kernels."""
+    """Groves' Gravity_ECEF at one ECEF position (m) -> g_e (m/s²); callable from kernels
+    (branch free, so that loops over rows vectorise; zero at the earth's centre)."""
     mag2 = x * x + y * y + z * z
-    if mag2 == 0.0:
-        return 0.0, 0.0, 0.0
-    mag = np.sqrt(mag2)
+    centre = mag2 == 0.0
+    mag = np.sqrt(1.0 if centre else mag2)
     z_scale = 5.0 * (z / mag) ** 2
     k = 1.5 * J_2 * R_0 * R_0 / (mag * mag)
-    f = -MU / mag**3
+    f = 0.0 if centre else -MU / mag**3
     w2 = OMEGA_IE * OMEGA_IE
     return (f * (x + k * (1.0 - z_scale) * x) + w2 * x,
             f * (y + k * (1.0 - z_scale) * y) + w2 * y,

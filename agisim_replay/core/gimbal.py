@@ -18,7 +18,7 @@ import numpy as np
 from ..records import GimbalAngles, GimbalGeometry, PlatformState
 from . import earth
 from .earth import E2, R_0
-from .jit import get9, kernel, mat9, mul9, put9, sincos, sincos_into, store9
+from .jit import BLOCK, SOA, get3, get9, kernel, mat9, mul9, put3, put9, sincos, sincos_into, store9
 
 Array = np.ndarray
 
@@ -55,11 +55,10 @@ def exact_chain(platform: PlatformState, angles: GimbalAngles, geometry: GimbalG
 
 @kernel
 def _lever_arm(st, lx, ly, lz):  # pragma: no cover - compiled
-    """The state of the point at lever arm l (in the frame) rigidly attached to the frame."""
+    """The state of the point at lever arm l (in the frame) rigidly attached to the frame
+    (branch free, so that loops over rows vectorise: a zero arm adds exact zeros)."""
     (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22,
      w0, w1, w2, b0, b1, b2) = st
-    if lx == 0.0 and ly == 0.0 and lz == 0.0:
-        return st
     qx, qy, qz = w1 * lz - w2 * ly, w2 * lx - w0 * lz, w0 * ly - w1 * lx  # w × l
     ux = b1 * lz - b2 * ly + w1 * qz - w2 * qy  # al × l + w × (w × l)
     uy = b2 * lx - b0 * lz + w2 * qx - w0 * qz
@@ -107,21 +106,73 @@ def _mounting(st, M):  # pragma: no cover - compiled
             m00 * b0 + m10 * b1 + m20 * b2, m01 * b0 + m11 * b1 + m21 * b2, m02 * b0 + m12 * b1 + m22 * b2)
 
 
+# work buffer of the exact chain: the frame state (24 components) and per joint (pan, tilt,
+# roll) its cos, sin, rate and acceleration (12)
+_X_STATE, _X_JOINT, _X_SIZE = 0, 24, 36
+
+
 @kernel
 def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, M, mount,
                       r2, v2, a2, C2, w2, al2):  # pragma: no cover - compiled
-    for k in range(r1.shape[0]):
-        st = (r1[k, 0], r1[k, 1], r1[k, 2], v1[k, 0], v1[k, 1], v1[k, 2], a1[k, 0], a1[k, 1], a1[k, 2],
-              C1[k, 0, 0], C1[k, 0, 1], C1[k, 0, 2], C1[k, 1, 0], C1[k, 1, 1], C1[k, 1, 2],
-              C1[k, 2, 0], C1[k, 2, 1], C1[k, 2, 2], w1[k, 0], w1[k, 1], w1[k, 2], al1[k, 0], al1[k, 1], al1[k, 2])
-        for j in range(3):  # JOINT_AXES: pan about z, tilt about y, roll about x
-            st = _lever_arm(st, levers[j, 0], levers[j, 1], levers[j, 2])
-            st = _joint(st, 2 - j, c_th[k, j], s_th[k, j], th_d[k, j], th_dd[k, j])
-        if mount:
-            st = _mounting(_lever_arm(st, levers[3, 0], levers[3, 1], levers[3, 2]), M)
-        (r2[k, 0], r2[k, 1], r2[k, 2], v2[k, 0], v2[k, 1], v2[k, 2], a2[k, 0], a2[k, 1], a2[k, 2],
-         C2[k, 0, 0], C2[k, 0, 1], C2[k, 0, 2], C2[k, 1, 0], C2[k, 1, 1], C2[k, 1, 2],
-         C2[k, 2, 0], C2[k, 2, 1], C2[k, 2, 2], w2[k, 0], w2[k, 1], w2[k, 2], al2[k, 0], al2[k, 1], al2[k, 2]) = st
+    """Over blocks of rows: the platform states and joint angles are copied into a work
+    buffer, the chain runs in one loop over the block's rows (rows are independent: LLVM
+    vectorises it; per row the links are a serial, latency-bound chain) and the IMU states
+    are copied out."""
+    n = r1.shape[0]
+    X = np.empty(_X_SIZE * SOA)
+    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
+    for b0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - b0)
+        for k in range(m):
+            r = b0 + k
+            put3(X, 0, k, (r1[r, 0], r1[r, 1], r1[r, 2]))
+            put3(X, 3, k, (v1[r, 0], v1[r, 1], v1[r, 2]))
+            put3(X, 6, k, (a1[r, 0], a1[r, 1], a1[r, 2]))
+            put9(X, 9, k, mat9(C1, r))
+            put3(X, 18, k, (w1[r, 0], w1[r, 1], w1[r, 2]))
+            put3(X, 21, k, (al1[r, 0], al1[r, 1], al1[r, 2]))
+            for j in range(3):
+                c = _X_JOINT + 4 * j
+                X[c * SOA + k], X[(c + 1) * SOA + k] = c_th[r, j], s_th[r, j]
+                X[(c + 2) * SOA + k], X[(c + 3) * SOA + k] = th_d[r, j], th_dd[r, j]
+        for k in range(m):  # JOINT_AXES: pan about z, tilt about y, roll about x
+            st = _joint(_lever_arm(_get_state(X, k), l0[0], l0[1], l0[2]), 2, *_get_joint(X, 0, k))
+            st = _joint(_lever_arm(st, l1[0], l1[1], l1[2]), 1, *_get_joint(X, 1, k))
+            st = _joint(_lever_arm(st, l2[0], l2[1], l2[2]), 0, *_get_joint(X, 2, k))
+            _put_state(X, k, st)
+        if mount:  # else identity mounting at the roll origin: b_I == g_R
+            for k in range(m):
+                _put_state(X, k, _mounting(_lever_arm(_get_state(X, k), l3[0], l3[1], l3[2]), M))
+        for k in range(m):
+            r = b0 + k
+            r2[r, 0], r2[r, 1], r2[r, 2] = get3(X, 0, k)
+            v2[r, 0], v2[r, 1], v2[r, 2] = get3(X, 3, k)
+            a2[r, 0], a2[r, 1], a2[r, 2] = get3(X, 6, k)
+            store9(C2, r, get9(X, 9, k))
+            w2[r, 0], w2[r, 1], w2[r, 2] = get3(X, 18, k)
+            al2[r, 0], al2[r, 1], al2[r, 2] = get3(X, 21, k)
+
+
+@kernel
+def _get_joint(X, j, k):  # pragma: no cover - compiled
+    c = _X_JOINT + 4 * j
+    return X[c * SOA + k], X[(c + 1) * SOA + k], X[(c + 2) * SOA + k], X[(c + 3) * SOA + k]
+
+
+@kernel
+def _get_state(X, k):  # pragma: no cover - compiled
+    """Row k's frame state (the 24-tuple) from a work buffer."""
+    return (*get9(X, 0, k), *get9(X, 9, k), *get3(X, 18, k), *get3(X, 21, k))
+
+
+@kernel
+def _put_state(X, k, st):  # pragma: no cover - compiled
+    """Row k's frame state into a work buffer."""
+    (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22, w0, w1, w2, b0, b1, b2) = st
+    put9(X, 0, k, (r0, r1, r2, v0, v1, v2, a0, a1, a2))
+    put9(X, 9, k, (c00, c01, c02, c10, c11, c12, c20, c21, c22))
+    put3(X, 18, k, (w0, w1, w2))
+    put3(X, 21, k, (b0, b1, b2))
 
 
 # ----------------------------------------------------------------------------- paper mode
@@ -185,8 +236,10 @@ def _axis_rot9(axis, c, s):  # pragma: no cover - compiled
     return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 
 
-#: rows per block of the paper chain: its SoA work arrays (~31 doubles a row) stay in L1/L2
-_BLOCK = 256
+# work buffer of the paper chain, per row: frame b1's lat, lon, h, sin lat, cos lat, sin lon,
+# cos lon (_P), v_n (_V), C_b1_n (_N), omega_eb1_b1 (_W), the link's C_b2_b1 (_L) and C_b1_e
+# (_E, row k at column k + 1; column 0 holds the sample before the block)
+_P, _V, _N, _W, _L, _E, _P_SIZE = 0, 7, 10, 19, 22, 31, 40
 
 
 @kernel
@@ -194,98 +247,98 @@ def _paper_chain_rows(lat1, lon1, h1, sL, cL, sO, cO, v1, Cn1, Ce1, s_th, c_th, 
                       lat, lon, h, v_n, C_n, C_e, new_carry):  # pragma: no cover - compiled
     """The chain over blocks of rows, junction by junction. A junction's rate needs only its
     b1 frame at this sample and the previous one, not the junction's own output, so each step
-    is a loop over rows with no dependence between rows, on structure-of-arrays work arrays
-    (component-major): LLVM vectorises these loops (the per-row form was latency-bound)."""
+    is a loop over the block's rows with no dependence between rows, in a work buffer (see
+    core.jit): LLVM vectorises these loops (the per-row chain was latency-bound)."""
     n = lat1.shape[0]
-    P = np.empty((7, _BLOCK))  # b1's lat, lon, h, sin lat, cos lat, sin lon, cos lon
-    V = np.empty((3, _BLOCK))  # b1's v_n
-    Cn = np.empty((9, _BLOCK))  # b1's C_b1_n, row-major
-    Ce = np.empty((9, _BLOCK + 1))  # b1's C_b1_e; column 0: at the sample before the block
-    W = np.empty((3, _BLOCK))  # omega_eb1_b1
-    Cl = np.empty((9, _BLOCK))  # the link's C_b2_b1
-    mem = np.empty((9, 4))  # each junction's memorised C_b1_e (the last sample's), by column
-    for j in range(4):
-        put9(mem, j, mat9(prev, j))
+    X = np.empty(_P_SIZE * SOA)
+    mem = np.empty((4, 3, 3))  # each junction's memorised C_b1_e (the last sample's)
+    mem[:] = prev
     n_links = 4 if mount else 3
-    for b0 in range(0, n, _BLOCK):
-        m = min(_BLOCK, n - b0)
+    for b0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - b0)
         for k in range(m):
             r = b0 + k
-            P[0, k], P[1, k], P[2, k] = lat1[r], lon1[r], h1[r]
-            P[3, k], P[4, k], P[5, k], P[6, k] = sL[r], cL[r], sO[r], cO[r]
-            V[0, k], V[1, k], V[2, k] = v1[r, 0], v1[r, 1], v1[r, 2]
-            put9(Cn, k, mat9(Cn1, r))
-            put9(Ce, k + 1, mat9(Ce1, r))
+            put3(X, _P, k, (lat1[r], lon1[r], h1[r]))
+            X[(_P + 3) * SOA + k], X[(_P + 4) * SOA + k] = sL[r], cL[r]
+            X[(_P + 5) * SOA + k], X[(_P + 6) * SOA + k] = sO[r], cO[r]
+            put3(X, _V, k, (v1[r, 0], v1[r, 1], v1[r, 2]))
+            put9(X, _N, k, mat9(Cn1, r))
+            put9(X, _E, k + 1, mat9(Ce1, r))
         for j in range(n_links):
             # the memorised CTM; a fresh segment starts from the current one (zero rate)
-            put9(Ce, 0, get9(Ce, 1) if (fresh and b0 == 0) else get9(mem, j))
-            put9(mem, j, get9(Ce, m))
+            put9(X, _E, 0, get9(X, _E, 1) if (fresh and b0 == 0) else mat9(mem, j))
+            store9(mem, j, get9(X, _E, m))
             if j < 3:  # JOINT_AXES: pan about z, tilt about y, roll about x
                 for k in range(m):
-                    put9(Cl, k, _axis_rot9(2 - j, c_th[b0 + k, j], s_th[b0 + k, j]))
+                    put9(X, _L, k, _axis_rot9(2 - j, c_th[b0 + k, j], s_th[b0 + k, j]))
             else:
                 Mt = mat9(M.reshape(1, 3, 3), 0)
                 for k in range(m):
-                    put9(Cl, k, Mt)
+                    put9(X, _L, k, Mt)
             lx, ly, lz = levers[j, 0], levers[j, 1], levers[j, 2]
             if lx == 0.0 and ly == 0.0 and lz == 0.0:  # the origin stays: C_b2_e = C_b1_e C_b2_b1
                 for k in range(m):
-                    L = get9(Cl, k)
-                    put9(Cn, k, mul9(get9(Cn, k), L))  # eq (1)
-                    put9(Ce, k + 1, mul9(get9(Ce, k + 1), L))
+                    Cl = get9(X, _L, k)
+                    put9(X, _N, k, mul9(get9(X, _N, k), Cl))  # eq (1)
+                    put9(X, _E, k + 1, mul9(get9(X, _E, k + 1), Cl))
             else:
-                _rates_block(Ce, m, dt_s, W)
-                _move_block(P, V, Cn, W, m, lx, ly, lz)  # eqs (2)-(4): b2's LLA and v_n
-                sincos_into(P[0, :m], P[3, :m], P[4, :m])
-                sincos_into(P[1, :m], P[5, :m], P[6, :m])
+                _rates_block(X, m, dt_s)
+                _move_block(X, m, lx, ly, lz)  # eqs (2)-(4): b2's LLA and v_n
+                sincos_into(X[_P * SOA:_P * SOA + m], X[(_P + 3) * SOA:(_P + 3) * SOA + m],
+                            X[(_P + 4) * SOA:(_P + 4) * SOA + m])
+                sincos_into(X[(_P + 1) * SOA:(_P + 1) * SOA + m], X[(_P + 5) * SOA:(_P + 5) * SOA + m],
+                            X[(_P + 6) * SOA:(_P + 6) * SOA + m])
                 for k in range(m):
-                    C2n = mul9(get9(Cn, k), get9(Cl, k))  # eq (1)
-                    sl, cl, so, co = P[3, k], P[4, k], P[5, k], P[6, k]
-                    put9(Cn, k, C2n)
-                    put9(Ce, k + 1, mul9((-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl), C2n))
+                    C2n = mul9(get9(X, _N, k), get9(X, _L, k))  # eq (1)
+                    sl, cl = X[(_P + 3) * SOA + k], X[(_P + 4) * SOA + k]
+                    so, co = X[(_P + 5) * SOA + k], X[(_P + 6) * SOA + k]
+                    put9(X, _N, k, C2n)
+                    put9(X, _E, k + 1, mul9((-sl * co, -so, -cl * co, -sl * so, co, -cl * so, cl, 0.0, -sl), C2n))
         for k in range(m):
             r = b0 + k
-            lat[r], lon[r], h[r] = P[0, k], P[1, k], P[2, k]
-            v_n[r, 0], v_n[r, 1], v_n[r, 2] = V[0, k], V[1, k], V[2, k]
-            store9(C_n, r, get9(Cn, k))
-            store9(C_e, r, get9(Ce, k + 1))
-    for j in range(4):
-        store9(new_carry, j, get9(mem, j))
+            lat[r], lon[r], h[r] = get3(X, _P, k)
+            v_n[r, 0], v_n[r, 1], v_n[r, 2] = get3(X, _V, k)
+            store9(C_n, r, get9(X, _N, k))
+            store9(C_e, r, get9(X, _E, k + 1))
+    new_carry[:] = mem
 
 
 @kernel
-def _rates_block(Ce, m, dt_s, W):  # pragma: no cover - compiled
-    """omega_eb1_b1 (eqs 5-8) of rows 0..m-1 from C_b1_e at columns k+1 (now) and k (before):
-    the series branch for every row (vectorised), then the rare wide angles again by arccos."""
+def _rates_block(X, m, dt_s):  # pragma: no cover - compiled
+    """omega_eb1_b1 (eqs 5-8) of rows 0..m-1 from C_b1_e now (column k+1) and before (k): the
+    series branch for every row (vectorised), then the rare wide angles again by arccos."""
     wide = 0
     for k in range(m):
-        sx, sy, sz, x = _skew_of_delta(get9(Ce, k + 1), get9(Ce, k))
+        sx, sy, sz, x = _skew_of_delta(get9(X, _E, k + 1), get9(X, _E, k))
         scale = (0.5 / dt_s) * _small_angle_scale(x, 2e-5)
-        W[0, k], W[1, k], W[2, k] = sx * scale, sy * scale, sz * scale
+        put3(X, _W, k, (sx * scale, sy * scale, sz * scale))
         wide += 0 if x < _SERIES_X else 1
     if wide:
-        for k in range(m):
-            W[0, k], W[1, k], W[2, k] = dcm_pair_rate(get9(Ce, k + 1), get9(Ce, k), dt_s, 2e-5)
+        for k in range(m):  # only those rows: a row's result never depends on its block
+            a, b = get9(X, _E, k + 1), get9(X, _E, k)
+            if _skew_of_delta(a, b)[3] >= _SERIES_X:
+                put3(X, _W, k, dcm_pair_rate(a, b, dt_s, 2e-5))
 
 
 @kernel
-def _move_block(P, V, Cn, W, m, lx, ly, lz):  # pragma: no cover - compiled
+def _move_block(X, m, lx, ly, lz):  # pragma: no cover - compiled
     """Eqs (2)-(4) in place: b2's lat, lon, h through M_p of C_b1_n l, and eq (3) v2_n =
     v1_n + C_b1_n (omega × l), for rows 0..m-1 (sin/cos of the new lat/lon: the caller's)."""
     for k in range(m):
-        lat, hh, sl = P[0, k], P[2, k], P[3, k]
+        lat, lon, hh = get3(X, _P, k)
+        sl, cl = X[(_P + 3) * SOA + k], X[(_P + 4) * SOA + k]
         d = 1.0 - E2 * sl * sl
         R_E = R_0 / np.sqrt(d)
         R_N = R_0 * (1.0 - E2) / (d * np.sqrt(d))
-        n00, n01, n02, n10, n11, n12, n20, n21, n22 = get9(Cn, k)
-        P[0, k] = lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + hh)
-        P[1, k] = P[1, k] + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + hh) * P[4, k])
-        P[2, k] = hh - (n20 * lx + n21 * ly + n22 * lz)
-        wx, wy, wz = W[0, k], W[1, k], W[2, k]
+        n00, n01, n02, n10, n11, n12, n20, n21, n22 = get9(X, _N, k)
+        put3(X, _P, k, (lat + (n00 * lx + n01 * ly + n02 * lz) / (R_N + hh),
+                        lon + (n10 * lx + n11 * ly + n12 * lz) / ((R_E + hh) * cl),
+                        hh - (n20 * lx + n21 * ly + n22 * lz)))
+        wx, wy, wz = get3(X, _W, k)
         qx, qy, qz = wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx
-        V[0, k] += n00 * qx + n01 * qy + n02 * qz
-        V[1, k] += n10 * qx + n11 * qy + n12 * qz
-        V[2, k] += n20 * qx + n21 * qy + n22 * qz
+        v0, v1, v2 = get3(X, _V, k)
+        put3(X, _V, k, (v0 + (n00 * qx + n01 * qy + n02 * qz), v1 + (n10 * qx + n11 * qy + n12 * qz),
+                        v2 + (n20 * qx + n21 * qy + n22 * qz)))
 
 
 @kernel

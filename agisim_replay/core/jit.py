@@ -17,13 +17,18 @@ import numba
 import numpy as np
 
 
-def kernel(fn: Callable[..., Any]) -> Any:
+def kernel(fn: Callable[..., Any] | None = None, *, inline: bool = False) -> Any:
     """Compile ``fn`` (loops over rows, scalar locals) with the project's flags. Kernels are
-    private to their stage module; the typed public function around each one checks shapes."""
+    private to their stage module; the typed public function around each one checks shapes.
+    ``@kernel(inline=True)``: a row function that is inlined into its callers before LLVM
+    sees them (LLVM's own inliner declines large ones, and a call keeps a loop scalar)."""
+    if fn is None:
+        return lambda f: kernel(f, inline=inline)
+    flags = dict(nogil=True, fastmath=False, error_model="numpy", inline="always" if inline else "never")
     try:
-        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)
+        return numba.njit(cache=True, **flags)(fn)
     except RuntimeError:  # no writable cache location (read-only install, no home): compile per process
-        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
+        return numba.njit(cache=False, **flags)(fn)
 
 
 @kernel
@@ -39,16 +44,45 @@ def store9(M: Any, k: int, t: Any) -> None:  # pragma: no cover - compiled
     (M[k, 0, 0], M[k, 0, 1], M[k, 0, 2], M[k, 1, 0], M[k, 1, 1], M[k, 1, 2], M[k, 2, 0], M[k, 2, 1], M[k, 2, 2]) = t
 
 
-@kernel
-def get9(S: Any, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
-    """Column k of a component-major (9, N) array (structure of arrays: vectorisable loops)."""
-    return (S[0, k], S[1, k], S[2, k], S[3, k], S[4, k], S[5, k], S[6, k], S[7, k], S[8, k])
+# --- block work arrays (structure of arrays) ----------------------------------------------
+# Kernels whose rows are independent copy a block of rows into one flat work buffer, component
+# c of row k at [c * SOA + k], and compute in loops over k. SOA is a compile-time constant, so
+# LLVM sees constant distances between components and vectorises those loops even in place
+# (with runtime strides, or one array per group of components, it did not); it is not a power
+# of two (a 2 KiB stride maps every component to the same L1 cache sets).
+SOA = 264
+BLOCK = 256  #: rows per block (< SOA: a spare column can hold a carried previous row)
+
+
+def work_buffer(components: int) -> np.ndarray:
+    """A flat work buffer for ``components`` components of a block."""
+    return np.empty(components * SOA)
 
 
 @kernel
-def put9(S: Any, k: int, t: Any) -> None:  # pragma: no cover - compiled
-    """Column k of a component-major (9, N) array from a 9-tuple."""
-    S[0, k], S[1, k], S[2, k], S[3, k], S[4, k], S[5, k], S[6, k], S[7, k], S[8, k] = t
+def get9(W: Any, c: int, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
+    """Components c..c+8 of row k of a work buffer, as a 9-tuple."""
+    return (W[c * SOA + k], W[(c + 1) * SOA + k], W[(c + 2) * SOA + k], W[(c + 3) * SOA + k], W[(c + 4) * SOA + k],
+            W[(c + 5) * SOA + k], W[(c + 6) * SOA + k], W[(c + 7) * SOA + k], W[(c + 8) * SOA + k])
+
+
+@kernel
+def put9(W: Any, c: int, k: int, t: Any) -> None:  # pragma: no cover - compiled
+    """Components c..c+8 of row k of a work buffer from a 9-tuple."""
+    (W[c * SOA + k], W[(c + 1) * SOA + k], W[(c + 2) * SOA + k], W[(c + 3) * SOA + k], W[(c + 4) * SOA + k],
+     W[(c + 5) * SOA + k], W[(c + 6) * SOA + k], W[(c + 7) * SOA + k], W[(c + 8) * SOA + k]) = t
+
+
+@kernel
+def get3(W: Any, c: int, k: int) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Components c..c+2 of row k of a work buffer."""
+    return W[c * SOA + k], W[(c + 1) * SOA + k], W[(c + 2) * SOA + k]
+
+
+@kernel
+def put3(W: Any, c: int, k: int, t: Any) -> None:  # pragma: no cover - compiled
+    """Components c..c+2 of row k of a work buffer from a 3-tuple."""
+    W[c * SOA + k], W[(c + 1) * SOA + k], W[(c + 2) * SOA + k] = t
 
 
 @kernel
@@ -120,4 +154,5 @@ def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     return s.reshape(a.shape), c.reshape(a.shape)
 
 
-__all__ = ["get9", "kernel", "mat9", "mul9", "put9", "sincos", "sincos_into", "store9"]
+__all__ = ["BLOCK", "SOA", "get3", "get9", "kernel", "mat9", "mul9", "put3", "put9", "sincos", "sincos_into", "store9",
+           "work_buffer"]
