@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..records import PlatformState
-from .jit import kernel, sincos
+from .jit import BLOCK, SOA, get3, get9, kernel, mat9, mul9, put3, put9, sincos, store9
 
 Array = np.ndarray
 
@@ -57,13 +57,28 @@ def heikkinen_row(x: float, y: float, z: float) -> tuple[float, float, float]:  
     """Closed-form (Heikkinen) geodetic conversion of one ECEF position (m): returns
     (h_m, num, p) with tan(lat) = num / p and p = hypot(x, y), so that callers get sin/cos of
     latitude and longitude without trigonometric calls."""
+    return _heikkinen_finish(x, y, z, np.cbrt(_heikkinen_cbrt_arg(x, y, z)))
+
+
+@kernel
+def _heikkinen_cbrt_arg(x, y, z):  # pragma: no cover - compiled
+    """The argument of Heikkinen's cube root, 1 + c + sqrt(c² + 2c) (1 to ~1.04 near the earth)."""
+    a, b = R_0, R_P
+    p = np.sqrt(x * x + y * y)
+    F = 54.0 * b * b * z * z
+    G = p * p + (1.0 - E2) * z * z - E2 * (a * a - b * b)
+    c = E2 * E2 * F * p * p / (G**3)
+    return 1.0 + c + np.sqrt(c * c + 2.0 * c)
+
+
+@kernel
+def _heikkinen_finish(x, y, z, s):  # pragma: no cover - compiled
+    """Heikkinen's conversion from s, the cube root of :func:`_heikkinen_cbrt_arg`: (h, num, p)."""
     a, b = R_0, R_P
     ep2 = (a * a - b * b) / (b * b)
     p = np.sqrt(x * x + y * y)  # no overflow at earth scales; hypot is 8x slower
     F = 54.0 * b * b * z * z
     G = p * p + (1.0 - E2) * z * z - E2 * (a * a - b * b)
-    c = E2 * E2 * F * p * p / (G**3)
-    s = np.cbrt(1.0 + c + np.sqrt(c * c + 2.0 * c))
     k = s + 1.0 + 1.0 / s
     P = F / (3.0 * k * k * G * G)
     Q = np.sqrt(1.0 + 2.0 * E2 * E2 * P)
@@ -74,6 +89,17 @@ def heikkinen_row(x: float, y: float, z: float) -> tuple[float, float, float]:  
     U = np.sqrt((p - E2 * r0) ** 2 + z * z)
     z0 = b * b * z / (a * V)
     return U * (1.0 - b * b / (a * V)), z + ep2 * z0, p
+
+
+@kernel
+def cbrt_near_one(t):  # pragma: no cover - compiled
+    """Cube root of t in [1, 1.1] without a libm call (vectorisable): the series of
+    (1 + u)^(1/3) to u³ (error < 4e-6 at u = 0.1), then two Newton steps (error squared each
+    time: < 1e-21, so the result is within rounding, ~1 ulp, of the true root)."""
+    u = t - 1.0
+    y = 1.0 + u * (1.0 / 3.0 + u * (-1.0 / 9.0 + u * (5.0 / 81.0)))
+    y = (2.0 * y + t / (y * y)) / 3.0
+    return (2.0 * y + t / (y * y)) / 3.0
 
 
 @kernel
@@ -160,22 +186,57 @@ def ned_pose(r_e: Array, v_e: Array, C_b_e: Array) -> tuple[Array, Array, Array,
     return np.arctan2(num, p), np.arctan2(r[:, 1], r[:, 0]), h, v_n, C_b_n
 
 
+# work buffer of the NED pose: r_e (3), v_e (3), C_b_e (9), then the cube root s (1)
+_GR, _GV, _GC, _GS, _G_SIZE = 0, 3, 6, 15, 16
+
+
 @kernel
 def _ned_pose_rows(r, v, C, num_, p_, h, v_n, C_b_n):  # pragma: no cover - compiled
-    """Per row: h, and tan(lat) = num / p; v_n and C_b_n in the NED frame at that point."""
-    for k in range(r.shape[0]):
-        x, y = r[k, 0], r[k, 1]
-        h[k], num, p = heikkinen_row(x, y, r[k, 2])
-        num_[k], p_[k] = num, p
-        hyp = np.sqrt(num * num + p * p)
-        safe_hyp = hyp if hyp > 0 else 1.0
-        sl, cl = num / safe_hyp, p / safe_hyp
-        so, co = (y / p, x / p) if p > 0 else (0.0, 1.0)
-        # columns of C_n_e: the N, E, D unit vectors in ECEF
-        for i, u in enumerate(((-sl * co, -sl * so, cl), (-so, co, 0.0), (-cl * co, -cl * so, -sl))):
-            v_n[k, i] = u[0] * v[k, 0] + u[1] * v[k, 1] + u[2] * v[k, 2]
-            for j in range(3):
-                C_b_n[k, i, j] = u[0] * C[k, 0, j] + u[1] * C[k, 1, j] + u[2] * C[k, 2, j]
+    """Per row: h, and tan(lat) = num / p; v_n and C_b_n in the NED frame at that point. Over
+    blocks of rows in a work buffer (core.jit), in loops that LLVM vectorises: Heikkinen's
+    cube root near 1 by :func:`cbrt_near_one` (libm's for the rare rows outside [1, 1.1])."""
+    X = np.empty(_G_SIZE * SOA)
+    n = r.shape[0]
+    for b0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - b0)
+        for k in range(m):
+            q = b0 + k
+            put3(X, _GR, k, (r[q, 0], r[q, 1], r[q, 2]))
+        far = 0
+        for k in range(m):
+            t = _heikkinen_cbrt_arg(*get3(X, _GR, k))
+            X[_GS * SOA + k] = cbrt_near_one(t)
+            far += 0 if (t >= 1.0 and t <= 1.1) else 1
+        if far:
+            for k in range(m):
+                t = _heikkinen_cbrt_arg(*get3(X, _GR, k))
+                if not (t >= 1.0 and t <= 1.1):
+                    X[_GS * SOA + k] = np.cbrt(t)
+        for k in range(m):
+            q = b0 + k
+            put3(X, _GV, k, (v[q, 0], v[q, 1], v[q, 2]))
+            put9(X, _GC, k, mat9(C, q))
+        for k in range(m):
+            x, y, z = get3(X, _GR, k)
+            hh, num, p = _heikkinen_finish(x, y, z, X[_GS * SOA + k])
+            hyp = np.sqrt(num * num + p * p)
+            safe_hyp = hyp if hyp > 0 else 1.0
+            sl, cl = num / safe_hyp, p / safe_hyp
+            safe_p = p if p > 0 else 1.0
+            so = y / safe_p if p > 0 else 0.0
+            co = x / safe_p if p > 0 else 1.0
+            # C_b_n = C_n_e^T C_b_e; the columns of C_n_e are the N, E, D unit vectors in ECEF
+            Ct = (-sl * co, -sl * so, cl, -so, co, 0.0, -cl * co, -cl * so, -sl)
+            vx, vy, vz = get3(X, _GV, k)
+            put3(X, _GV, k, (Ct[0] * vx + Ct[1] * vy + Ct[2] * vz, Ct[3] * vx + Ct[4] * vy + Ct[5] * vz,
+                             Ct[6] * vx + Ct[7] * vy + Ct[8] * vz))
+            put9(X, _GC, k, mul9(Ct, get9(X, _GC, k)))
+            put3(X, _GR, k, (hh, num, p))
+        for k in range(m):
+            q = b0 + k
+            h[q], num_[q], p_[q] = get3(X, _GR, k)
+            v_n[q, 0], v_n[q, 1], v_n[q, 2] = get3(X, _GV, k)
+            store9(C_b_n, q, get9(X, _GC, k))
 
 
 def state_ned_pose(s: PlatformState) -> tuple[Array, Array, Array, Array, Array]:

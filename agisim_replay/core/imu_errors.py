@@ -257,10 +257,14 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
     n = true.f_ibI_bI.shape[0]
     st = carry.rngs
     f, w = true.f_ibI_bI, true.omega_ibI_bI
-    bias_a = np.broadcast_to(model.b_a, (n, 3)).copy()
-    bias_g = np.broadcast_to(model.b_g, (n, 3)).copy()
+    none = np.zeros((0, 3))  # "no rows": the kernel's constant bias, or no white noise
     gm_a, gm_g, rw_a, rw_g = carry.gm_a, carry.gm_g, carry.rw_a, carry.rw_g
     on = model.active
+    bias_a = bias_g = none  # per-row biases, only where a random process moves them
+    if on & {"accel_gm", "accel_rw"}:
+        bias_a = np.broadcast_to(model.b_a, (n, 3)).copy()
+    if on & {"gyro_gm", "gyro_rw"}:
+        bias_g = np.broadcast_to(model.b_g, (n, 3)).copy()
     if "accel_gm" in on:
         b, gm_a = _gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
         bias_a += b
@@ -275,12 +279,12 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
         b = _running_sum(rw_g, _draw(st, "gyro_rw", n) * (p.gyro_rrw * np.sqrt(dt_s)))
         rw_g = b[-1].copy()
         bias_g += b
-    none = np.zeros((0, 3))
-    w_a = _draw(st, "accel_white", n) * (p.accel_vrw / np.sqrt(dt_s)) if "accel_white" in on else none
-    w_g = _draw(st, "gyro_white", n) * (p.gyro_arw / np.sqrt(dt_s)) if "gyro_white" in on else none
+    z_a = _draw(st, "accel_white", n) if "accel_white" in on else none
+    z_g = _draw(st, "gyro_white", n) if "gyro_white" in on else none
+    sd_a, sd_g = white_noise_sd(model, dt_s)
     dv_m, dth_m = np.empty((n, 3)), np.empty((n, 3))
-    _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), bias_a, bias_g,
-                 *model.sensor_matrices, w_a, w_g, float(dt_s), dv_m, dth_m)
+    _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), model.b_a, model.b_g,
+                 bias_a, bias_g, *model.sensor_matrices, z_a, z_g, sd_a, sd_g, float(dt_s), dv_m, dth_m)
     dv, sum_dv, lev_dv = dv_m, carry.sum_dv, carry.level_dv
     dth, sum_dth, lev_dth = dth_m, carry.sum_dth, carry.level_dth
     if "accel_quant" in on:
@@ -292,20 +296,25 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
 
 
 @kernel
-def _sensor_rows(f, w, bias_a, bias_g, A, G, Gg, range_a, range_g, w_a, w_g, dt_s, dv, dth):  # pragma: no cover - compiled
+def _sensor_rows(f, w, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt_s,
+                 dv, dth):  # pragma: no cover - compiled
     """Eqs (17)–(18) per row, saturated, as increments: dv = clip(b_a + A f + w_a) dt,
-    dth = clip(b_g + G omega + G_g f + w_g) dt (white noise arrays of zero rows = off)."""
-    white_a, white_g = w_a.shape[0] > 0, w_g.shape[0] > 0
+    dth = clip(b_g + G omega + G_g f + w_g) dt. The biases are b_a, b_g (3,) or, where they
+    have rows, bias_a, bias_g (N, 3); white noise w = sd z from unit normals z (N, 3) (zero
+    rows: none)."""
+    rows_a, rows_g = bias_a.shape[0] > 0, bias_g.shape[0] > 0
+    white_a, white_g = z_a.shape[0] > 0, z_g.shape[0] > 0
     for k in range(f.shape[0]):
         f0, f1, f2 = f[k, 0], f[k, 1], f[k, 2]
         o0, o1, o2 = w[k, 0], w[k, 1], w[k, 2]
         for i in range(3):
-            fa = bias_a[k, i] + (A[i, 0] * f0 + A[i, 1] * f1 + A[i, 2] * f2)
-            wg = bias_g[k, i] + (G[i, 0] * o0 + G[i, 1] * o1 + G[i, 2] * o2) + (Gg[i, 0] * f0 + Gg[i, 1] * f1 + Gg[i, 2] * f2)
+            fa = (bias_a[k, i] if rows_a else b_a[i]) + (A[i, 0] * f0 + A[i, 1] * f1 + A[i, 2] * f2)
+            wg = ((bias_g[k, i] if rows_g else b_g[i]) + (G[i, 0] * o0 + G[i, 1] * o1 + G[i, 2] * o2)
+                  + (Gg[i, 0] * f0 + Gg[i, 1] * f1 + Gg[i, 2] * f2))
             if white_a:
-                fa += w_a[k, i]
+                fa += z_a[k, i] * sd_a[i]
             if white_g:
-                wg += w_g[k, i]
+                wg += z_g[k, i] * sd_g[i]
             dv[k, i] = min(max(fa, -range_a[i]), range_a[i]) * dt_s
             dth[k, i] = min(max(wg, -range_g[i]), range_g[i]) * dt_s
 

@@ -17,18 +17,13 @@ import numba
 import numpy as np
 
 
-def kernel(fn: Callable[..., Any] | None = None, *, inline: bool = False) -> Any:
+def kernel(fn: Callable[..., Any]) -> Any:
     """Compile ``fn`` (loops over rows, scalar locals) with the project's flags. Kernels are
-    private to their stage module; the typed public function around each one checks shapes.
-    ``@kernel(inline=True)``: a row function that is inlined into its callers before LLVM
-    sees them (LLVM's own inliner declines large ones, and a call keeps a loop scalar)."""
-    if fn is None:
-        return lambda f: kernel(f, inline=inline)
-    flags = dict(nogil=True, fastmath=False, error_model="numpy", inline="always" if inline else "never")
+    private to their stage module; the typed public function around each one checks shapes."""
     try:
-        return numba.njit(cache=True, **flags)(fn)
+        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)
     except RuntimeError:  # no writable cache location (read-only install, no home): compile per process
-        return numba.njit(cache=False, **flags)(fn)
+        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
 
 
 @kernel

@@ -1,7 +1,8 @@
-"""The small-angle series that replace arccos, sin and cos on the paper-mode hot path.
+"""The series that replace libm calls (arccos, sin, cos, cbrt) in the vectorised kernels.
 
 * ``angle_over_sin``: the sc/sin(sc) factor of eqs (6)–(8) and (10) from x = 1 - cos(sc).
 * ``rodrigues_terms``: eq (15)'s (1 - cos m)/m² and (1 - sin(m)/m)/m².
+* ``cbrt_near_one``: the cube root in Heikkinen's geodetic conversion (``ned_pose``).
 
 Each is checked against an evaluation that shares no code with it, over its whole range, and
 at the boundary where the kernel switches to the direct formula.
@@ -14,6 +15,7 @@ from decimal import Decimal, getcontext
 import numpy as np
 import pytest
 
+from agisim_replay.core.earth import R_0, cbrt_near_one, ecef_to_geodetic, ned_pose
 from agisim_replay.core.gimbal import _SERIES_X, angle_over_sin, dcm_pair_rate
 from agisim_replay.core.kinematics import rodrigues_terms
 
@@ -82,3 +84,31 @@ def test_rodrigues_terms_zero_below_epsilon() -> None:
     assert rodrigues_terms(1e-16) == (0.0, 0.0)
     assert rodrigues_terms(0.0) == (0.0, 0.0)
     assert rodrigues_terms(1.0001e-16)[0] > 0.49
+
+
+def test_cbrt_near_one_matches_libm() -> None:
+    # Heikkinen's cube root, near 1 on and above the earth: two Newton steps from the series
+    # leave only rounding (a few operations: allow 2 ulp of the root, which is ~1)
+    t = np.concatenate([np.linspace(1.0, 1.1, 200_001), [1.0, np.nextafter(1.0, 2.0), 1.1]])
+    got = np.array([cbrt_near_one(float(v)) for v in t[::50]] + [cbrt_near_one(float(v)) for v in t[-3:]])
+    want = np.cbrt(np.concatenate([t[::50], t[-3:]]))
+    assert np.max(np.abs(got / want - 1.0)) <= 2 * ULP
+
+
+def test_ned_pose_agrees_with_the_scalar_conversion_everywhere() -> None:
+    # ned_pose takes its cube root from cbrt_near_one inside [1, 1.1] and from libm outside
+    # (deep inside the earth, far out): both paths must give the scalar conversion's answer.
+    # Positions from 0.3 to 10 earth radii in all directions; h to 1e-9 relative to |r|
+    # (a few ulps of the closed form's intermediate terms), latitude to 1e-14 rad.
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(4000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    r = u * (R_0 * np.geomspace(0.3, 10.0, 4000))[:, None]
+    C = np.broadcast_to(np.eye(3), (4000, 3, 3))
+    lat, lon, h, v_n, C_b_n = ned_pose(r, np.zeros((4000, 3)), C)
+    lat_s, lon_s, h_s = ecef_to_geodetic(r)
+    assert np.max(np.abs(lat - lat_s)) <= 1e-14
+    np.testing.assert_array_equal(lon, lon_s)
+    assert np.max(np.abs(h - h_s) / np.linalg.norm(r, axis=1)) <= 1e-15
+    # C_b_n of a body aligned with ECEF is C_e_n: orthonormal rows
+    assert np.max(np.abs(np.einsum("nij,nkj->nik", C_b_n, C_b_n) - np.eye(3))) <= 1e-15
