@@ -106,9 +106,9 @@ def _mounting(st, M):  # pragma: no cover - compiled
             m00 * b0 + m10 * b1 + m20 * b2, m01 * b0 + m11 * b1 + m21 * b2, m02 * b0 + m12 * b1 + m22 * b2)
 
 
-# work buffer of the exact chain: the frame state (24 components) and per joint (pan, tilt,
-# roll) its cos, sin, rate and acceleration (12)
-_X_STATE, _X_JOINT, _X_SIZE = 0, 24, 36
+# work buffer of the exact chain: the frame state (24 components: :func:`_get_state`) and per
+# joint (pan, tilt, roll) its cos, sin, rate and acceleration (12)
+_X_JOINT, _X_SIZE = 24, 36
 
 
 @kernel
@@ -125,12 +125,8 @@ def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, 
         m = min(BLOCK, n - b0)
         for k in range(m):
             r = b0 + k
-            put3(X, 0, k, (r1[r, 0], r1[r, 1], r1[r, 2]))
-            put3(X, 3, k, (v1[r, 0], v1[r, 1], v1[r, 2]))
-            put3(X, 6, k, (a1[r, 0], a1[r, 1], a1[r, 2]))
-            put9(X, 9, k, mat9(C1, r))
-            put3(X, 18, k, (w1[r, 0], w1[r, 1], w1[r, 2]))
-            put3(X, 21, k, (al1[r, 0], al1[r, 1], al1[r, 2]))
+            _put_state(X, k, (r1[r, 0], r1[r, 1], r1[r, 2], v1[r, 0], v1[r, 1], v1[r, 2], a1[r, 0], a1[r, 1],
+                              a1[r, 2], *mat9(C1, r), w1[r, 0], w1[r, 1], w1[r, 2], al1[r, 0], al1[r, 1], al1[r, 2]))
             for j in range(3):
                 c = _X_JOINT + 4 * j
                 X[c * SOA + k], X[(c + 1) * SOA + k] = c_th[r, j], s_th[r, j]
@@ -145,23 +141,22 @@ def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, 
                 _put_state(X, k, _mounting(_lever_arm(_get_state(X, k), l3[0], l3[1], l3[2]), M))
         for k in range(m):
             r = b0 + k
-            r2[r, 0], r2[r, 1], r2[r, 2] = get3(X, 0, k)
-            v2[r, 0], v2[r, 1], v2[r, 2] = get3(X, 3, k)
-            a2[r, 0], a2[r, 1], a2[r, 2] = get3(X, 6, k)
-            store9(C2, r, get9(X, 9, k))
-            w2[r, 0], w2[r, 1], w2[r, 2] = get3(X, 18, k)
-            al2[r, 0], al2[r, 1], al2[r, 2] = get3(X, 21, k)
+            (r2[r, 0], r2[r, 1], r2[r, 2], v2[r, 0], v2[r, 1], v2[r, 2], a2[r, 0], a2[r, 1], a2[r, 2],
+             c00, c01, c02, c10, c11, c12, c20, c21, c22,
+             w2[r, 0], w2[r, 1], w2[r, 2], al2[r, 0], al2[r, 1], al2[r, 2]) = _get_state(X, k)
+            store9(C2, r, (c00, c01, c02, c10, c11, c12, c20, c21, c22))
 
 
 @kernel
 def _get_joint(X, j, k):  # pragma: no cover - compiled
+    """Joint j's (cos, sin, rate, acceleration) of row k from the exact chain's work buffer."""
     c = _X_JOINT + 4 * j
     return X[c * SOA + k], X[(c + 1) * SOA + k], X[(c + 2) * SOA + k], X[(c + 3) * SOA + k]
 
 
 @kernel
 def _get_state(X, k):  # pragma: no cover - compiled
-    """Row k's frame state (the 24-tuple) from a work buffer."""
+    """Row k's frame state, the 24-tuple (r, v, a, C row-major, w, al), from a work buffer."""
     return (*get9(X, 0, k), *get9(X, 9, k), *get3(X, 18, k), *get3(X, 21, k))
 
 
