@@ -27,6 +27,23 @@ def test_chunks_of_1s_7_3s_and_whole_run_are_identical(mode: str, imu: str) -> N
         assert np.array_equal(base.gimbal_rad, other.gimbal_rad)
 
 
+@pytest.mark.parametrize("mode", ["exact", "paper"])
+def test_chunking_is_invisible_where_rows_leave_the_small_angle_series(mode: str) -> None:
+    # A fast gimbal: a share of the intervals rotate beyond the kernels' small-angle series
+    # and are redone by the general formulas. Blocks of rows then mix both paths, and a row's
+    # result must not depend on which block (chunk boundary) it fell into.
+    fast = {"pan_amp_rad": 1.2, "tilt_amp_rad": 0.9, "pan_period_s": 0.6, "tilt_period_s": 0.7}
+    src = "synthetic:turn?duration=12"
+    runs = [simulate(src, kinematics=mode, imu="none", gimbal_options=fast, chunk_s=c) for c in (0.37, 2.9, 1000.0)]
+    angle = np.linalg.norm(runs[0].true.dtheta_ibI_bI, axis=1)  # rotation per interval, rad
+    wide = angle > 0.0447  # beyond the sc/sin(sc) series
+    assert 0.1 < wide.mean() < 0.9  # both paths are taken, in the same blocks
+    for other in runs[1:]:
+        for name in FIELDS:
+            assert np.array_equal(getattr(runs[0].true, name), getattr(other.true, name)), name
+        assert np.array_equal(runs[0].imu.C_b_n, other.imu.C_b_n)
+
+
 def test_same_seed_same_signals_other_seed_other_noise() -> None:
     a = simulate("synthetic:turn?duration=20", seed=11)
     b = simulate("synthetic:turn?duration=20", seed=11)

@@ -48,6 +48,10 @@ SINE_ODD = {"pan_amp_rad": 0.4, "tilt_amp_rad": 0.25, "roll_amp_rad": 0.3,
             "pan_offset_rad": 0.2, "tilt_offset_rad": -0.3, "roll_offset_rad": 0.1}
 
 
+FAST_SINE = {"pan_amp_rad": 1.2, "tilt_amp_rad": 0.9, "roll_amp_rad": 0.8,
+             "pan_period_s": 0.6, "tilt_period_s": 0.7, "roll_period_s": 0.9}
+
+
 def _fixed(pan_deg: float, tilt_deg: float, roll_deg: float):
     th = np.radians([pan_deg, tilt_deg, roll_deg])
 
@@ -68,6 +72,12 @@ CASES = {
         "synthetic:turn?duration=1.5&speed=80&turn_rate=-6&climb=-2&heading=200", 200.0, "sine",
         SINE_ODD, GEOM_ODD,
         R.SineAngles(amp=(0.4, 0.25, 0.3), period=(3.0, 5.0, 2.5), offset=(0.2, -0.3, 0.1))),
+    # a fast gimbal (up to 12.6 rad/s): many intervals rotate beyond the paper-mode kernels'
+    # small-angle series (sc > 0.045 rad, |alpha| > 0.1 rad), so blocks mix the vectorised and
+    # the general paths (paper mode only: exact mode has no series, and at these rates its
+    # 4-node quadrature differs from the reference's 6 nodes by ~1e-8 m/s²)
+    "fast-gimbal-wide-angles": ("synthetic:turn?duration=2", 100.0, "sine", FAST_SINE, GEOM_ODD,
+                                R.SineAngles(amp=(1.2, 0.9, 0.8), period=(0.6, 0.7, 0.9), offset=(0.0, 0.0, 0.0))),
     # a window that starts inside the source: the gimbal clock stays the stream's, and the
     # paper-mode history starts one interval before the first output
     "turn-sine-window": ("synthetic:turn?duration=10", 100.0, "sine", {}, {}, R.SineAngles(),
@@ -90,8 +100,11 @@ def _trajectory(spec: str):
     return pieces[0]
 
 
-@pytest.mark.parametrize("mode", ["exact", "paper"])
-@pytest.mark.parametrize("case", list(CASES))
+PAPER_ONLY = {"fast-gimbal-wide-angles"}
+
+
+@pytest.mark.parametrize(("case", "mode"), [(c, m) for c in CASES for m in ("exact", "paper")
+                                            if not (m == "exact" and c in PAPER_ONLY)])
 def test_core_matches_reference(case: str, mode: str) -> None:
     spec, rate, gimbal, gopts, geom, angles, *more = CASES[case]
     kw = more[0] if more else {}
