@@ -56,16 +56,16 @@ class PlatformState:
 @dataclass(frozen=True)
 class GeodeticPose:
     """A frame's pose in geodetic form: lat_rad, lon_rad (N,) rad, h_m (N,) m (ellipsoidal),
-    v_eb_n (N, 3) m/s NED, C_b_n (N, 3, 3) body -> NED."""
+    v_n (N, 3) m/s, the velocity w.r.t. the earth resolved in NED, C_b_n (N, 3, 3) body -> NED."""
 
     lat_rad: Array
     lon_rad: Array
     h_m: Array
-    v_eb_n: Array
+    v_n: Array
     C_b_n: Array
 
     def as_tuple(self) -> tuple[Array, Array, Array, Array, Array]:
-        return self.lat_rad, self.lon_rad, self.h_m, self.v_eb_n, self.C_b_n
+        return self.lat_rad, self.lon_rad, self.h_m, self.v_n, self.C_b_n
 
 
 @dataclass(frozen=True)

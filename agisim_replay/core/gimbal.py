@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..records import GimbalAngles, GimbalGeometry, PlatformState
+from ..records import GeodeticPose, GimbalAngles, GimbalGeometry, PlatformState
 from . import earth
 from .earth import E2, R_0
 from .jit import BLOCK, SOA, get3, get9, kernel, mat9, mul9, put3, put9, sincos, sincos_into, store9
@@ -174,18 +174,15 @@ def _put_state(X, k, st):  # pragma: no cover - compiled
 
 
 @dataclass(frozen=True)
-class GeoPose:
-    """Pose of one frame as the paper carries it: LLA, NED velocity, C_b_n, and C_b_e."""
+class GeoPose(GeodeticPose):
+    """Pose of one frame as the paper carries it: the geodetic pose (LLA, NED velocity, C_b_n)
+    and C_b_e."""
 
-    lat_rad: Array
-    lon_rad: Array
-    h_m: Array
-    v_n: Array
-    C_b_n: Array
     C_b_e: Array
 
     def take(self, idx: slice | Array) -> GeoPose:
-        return GeoPose(*(getattr(self, k)[idx] for k in ("lat_rad", "lon_rad", "h_m", "v_n", "C_b_n", "C_b_e")))
+        lat, lon, h, v_n, C_b_n = self.as_tuple()
+        return GeoPose(lat[idx], lon[idx], h[idx], v_n[idx], C_b_n[idx], self.C_b_e[idx])
 
 
 def geo_pose_from_state(s: PlatformState) -> GeoPose:

@@ -49,11 +49,6 @@ SOA = 264
 BLOCK = 256  #: rows per block (< SOA: a spare column can hold a carried previous row)
 
 
-def work_buffer(components: int) -> np.ndarray:
-    """A flat work buffer for ``components`` components of a block."""
-    return np.empty(components * SOA)
-
-
 @kernel
 def get9(W: Any, c: int, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
     """Components c..c+8 of row k of a work buffer, as a 9-tuple."""
@@ -149,5 +144,4 @@ def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     return s.reshape(a.shape), c.reshape(a.shape)
 
 
-__all__ = ["BLOCK", "SOA", "get3", "get9", "kernel", "mat9", "mul9", "put3", "put9", "sincos", "sincos_into", "store9",
-           "work_buffer"]
+__all__ = ["BLOCK", "SOA", "get3", "get9", "kernel", "mat9", "mul9", "put3", "put9", "sincos", "sincos_into", "store9"]

@@ -23,7 +23,8 @@ Triple = tuple[Array, Array, Array]
 
 
 def state_from_geodetic(t_s: Array, lat: Triple, lon: Triple, h: Triple, rpy: Triple) -> PlatformState:
-    """PlatformState from (value, d/dt, d²/dt²) triples.
+    """PlatformState from (value, d/dt, d²/dt²) triples, carrying its geodetic pose (the given
+    lat, lon, h and the NED velocity and C_b_n computed on the way) as ``geodetic``.
 
     lat, lon, h: each a triple of (N,) arrays (rad, rad, m and their derivatives);
     rpy: a triple of (N, 3) arrays (roll, pitch, yaw of C_b_n in rad and derivatives).
