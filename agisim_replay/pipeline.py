@@ -23,7 +23,6 @@ from .core.gimbal import exact_chain, geo_pose_from_state, paper_chain
 from .core.imu_errors import ImuErrorModel, apply_errors, build_model, initial_carry, white_noise_sd
 from .core.imu_presets import preset
 from .core.kinematics import exact_rates, integrate_lobatto, interior_node_times, paper_kinematics
-from .core.rotation import dcm_to_euler
 from .errors import AgisimError, InputError, SinkError, UsageError
 from .plugins import (
     GimbalProfile,
@@ -138,14 +137,6 @@ def make_gnss(opts: dict[str, Any], seed: int) -> Any:
 def make_error_model(name: str, overrides: dict[str, Any], seed: int) -> ImuErrorModel:
     """The IMU error model of preset ``name`` with ``overrides`` and the seed-drawn parts."""
     return build_model(preset(name).with_overrides(overrides), seed)
-
-
-def _pose(lat: Array, lon: Array, h: Array, v_n: Array, C_b_n: Array) -> PoseTruth:
-    return PoseTruth(lat, lon, h, v_n, C_b_n, dcm_to_euler(C_b_n))
-
-
-def _pose_from_state(s: PlatformState) -> PoseTruth:
-    return _pose(*earth.state_ned_pose(s))
 
 
 def _geo_to_ecef(p: Any) -> tuple[Array, Array]:
@@ -294,7 +285,7 @@ class Simulation:
         dv = integrate_lobatto(f_start, f[: 2 * n].reshape(n, 2, 3), f_end, dt)
         dth = integrate_lobatto(w_start, w[: 2 * n].reshape(n, 2, 3), w_end, dt)
         true = ImuSignals(dv / dt, dth / dt, dv, dth)
-        truth = (_pose_from_state(imu.take(end)), _pose_from_state(st.take(end)), ang.theta_rad[end])
+        truth = (earth.state_pose_truth(imu.take(end)), earth.state_pose_truth(st.take(end)), ang.theta_rad[end])
         return true, *truth, (f_end[-1].copy(), w_end[-1].copy())
 
     def _paper_chain(self, piece: Trajectory, t: Array, stream_t0: float, chain_carry: Array | None) -> tuple[Any, Any, Array, Array, PlatformState]:
@@ -315,8 +306,8 @@ class Simulation:
         r, v = _geo_to_ecef(imu)
         f, w = paper_kinematics(imu.C_b_e, v, r, (pc.imu_C_e, pc.imu_v_e, pc.imu_r_e), dt)
         true = ImuSignals(f, w, f * dt, w * dt)
-        imu_truth = _pose(imu.lat_rad, imu.lon_rad, imu.h_m, imu.v_n, imu.C_b_n)
-        plat_truth = _pose(plat.lat_rad, plat.lon_rad, plat.h_m, plat.v_n, plat.C_b_n)
+        imu_truth = earth.pose_truth(*imu.as_tuple())
+        plat_truth = earth.pose_truth(*plat.as_tuple())
         return true, imu_truth, plat_truth, ang, _PaperCarry(carry, imu.C_b_e[-1], v[-1], r[-1])
 
     @staticmethod

@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from ..records import PlatformState
+from ..records import PlatformState, PoseTruth
 from .jit import BLOCK, SOA, get3, get9, kernel, mat9, mul9, put3, put9, sincos, store9
+from .rotation import dcm_to_euler
 
 Array = np.ndarray
 
@@ -245,6 +246,17 @@ def state_ned_pose(s: PlatformState) -> tuple[Array, Array, Array, Array, Array]
     if s.geodetic is not None:
         return s.geodetic.as_tuple()
     return ned_pose(s.r_e, s.v_e, s.C_b_e)
+
+
+def pose_truth(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array, C_b_n: Array) -> PoseTruth:
+    """The truth record of a pose (geodetic position, NED velocity, C_b_n) with its Groves
+    Euler angles."""
+    return PoseTruth(lat_rad, lon_rad, h_m, v_n, C_b_n, dcm_to_euler(C_b_n))
+
+
+def state_pose_truth(s: PlatformState) -> PoseTruth:
+    """:func:`pose_truth` of a state's NED pose (:func:`state_ned_pose`)."""
+    return pose_truth(*state_ned_pose(s))
 
 
 def ecef_position_velocity(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array) -> tuple[Array, Array]:

@@ -206,9 +206,8 @@ def body_jet(st: PlatformState, x: Jet) -> Jet:
 
 def geodetic_jets(st: PlatformState) -> tuple[Jet, Jet]:
     """Latitude and longitude (rad) of b_c with their exact time derivatives."""
-    lat, lon, h = earth.ecef_to_geodetic(st.r_e)
+    lat, lon, h, v_n, _ = earth.state_ned_pose(st)
     Cne = earth.C_n_e(lat, lon)
-    v_n = _mtv(Cne, st.v_e)
     R_N, R_E = earth.radii(lat)
     dR_N, dR_E = earth.radii_derivatives(lat)
     sL, cL = np.sin(lat), np.cos(lat)

@@ -473,8 +473,8 @@ class StabilizeProfile(GimbalProfile):
         s.t_prev = float(t_end[-1])
         true = ImuSignals(f_rows, w_rows, dv_rows, dth_rows)
         meas_all = ImuSignals(fm_rows, wm_rows, dvm_rows, dthm_rows)
-        imu_pose = _pose(r_e, v_e, C_e)
-        plat_pose = _pose(st_end.r_e, st_end.v_e, st_end.C_b_e)
+        imu_pose = earth.pose_truth(*earth.ned_pose(r_e, v_e, C_e))
+        plat_pose = earth.state_pose_truth(st_end)
         # true b_I attitude w.r.t. the platform's NED (the frame the command is resolved in)
         C_true = transpose(earth.C_n_e(plat_pose.lat_rad, plat_pose.lon_rad)) @ C_e
         extra = self._extras(imu_pose, C_true, cmd, ang, rate)
@@ -505,7 +505,3 @@ def _joint_rate_vec(theta: Array, theta_dot: Array) -> Array:
     pd, td, rd = theta_dot[:, 0], theta_dot[:, 1], theta_dot[:, 2]
     return np.stack([-st * pd + rd, ct * sr * pd + cr * td, ct * cr * pd - sr * td], -1)
 
-
-def _pose(r_e: Array, v_e: Array, C_b_e: Array) -> PoseTruth:
-    lat, lon, h, v_n, C_b_n = earth.ned_pose(r_e, v_e, C_b_e)
-    return PoseTruth(lat, lon, h, v_n, C_b_n, dcm_to_euler(C_b_n))
