@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,17 +57,22 @@ def bench_read(logs: list[Path]) -> None:
         print(f"  {path.name:34s} {n:8d} msgs {dt:7.3f} s  {n / dt:10.0f} msgs/s  ({span:6.1f} s of flight)")
 
 
+def timed_run(cfg: Any) -> tuple[int, float]:
+    """(samples, wall seconds) of one pipeline run."""
+    from agisim_replay.pipeline import run
+
+    t = time.perf_counter()
+    summary = run(cfg)
+    return int(summary.get("samples", 0)), time.perf_counter() - t
+
+
 def bench_replay(path: Path, rate: float) -> None:
-    from agisim_replay.pipeline import RunConfig, run
+    from agisim_replay.pipeline import RunConfig
 
     for out in ("null:", "csv"):
         with tempfile.TemporaryDirectory() as tmp:
             target = "null:" if out == "null:" else str(Path(tmp) / "sim.csv")
-            cfg = RunConfig(source=str(path), outputs=[target], imu_rate_hz=rate, quiet=True)
-            t = time.perf_counter()
-            summary = run(cfg)
-            dt = time.perf_counter() - t
-            n = int(summary.get("samples", 0))
+            n, dt = timed_run(RunConfig(source=str(path), outputs=[target], imu_rate_hz=rate, quiet=True))
             print(f"  replay {path.name} at {rate:g} Hz -> {out:5s}: {n} samples in {dt:.2f} s = "
                   f"{n / dt:,.0f} samples/s, peak RSS {peak_mb():.0f} MB")
 
@@ -121,17 +127,13 @@ def synthetic_hour(path: Path, hours: float = 1.0) -> Path:
 
 
 def bench_hour() -> None:
-    from agisim_replay.pipeline import RunConfig, run
+    from agisim_replay.pipeline import RunConfig
 
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         log = synthetic_hour(Path(tmp) / "hour.bin")
         print(f"  wrote a one-hour .bin ({log.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t:.1f} s")
-        cfg = RunConfig(source=str(log), outputs=[str(Path(tmp) / "hour.csv")], quiet=True)
-        t = time.perf_counter()
-        summary = run(cfg)
-        dt = time.perf_counter() - t
-        n = int(summary.get("samples", 0))
+        n, dt = timed_run(RunConfig(source=str(log), outputs=[str(Path(tmp) / "hour.csv")], quiet=True))
         print(f"  one-hour log -> CSV at 200 Hz: {n} samples in {dt:.1f} s = {n / dt:,.0f} samples/s, "
               f"peak RSS {peak_mb():.0f} MB ({'under' if dt < 60 else 'OVER'} a minute)")
 

@@ -67,6 +67,21 @@ def peer_in_thread(peer: Px4SitlPeer, max_sensors: int, timeout: float = 10.0,
     return th, errors
 
 
+def run_against_peer(config: object, port: int, sensors: int) -> tuple[dict, Px4SitlPeer]:
+    """Run the pipeline in the background against a PX4 peer that connects to ``port`` and
+    steps ``sensors`` samples; returns the run's result (checked error-free) and the peer."""
+    th, result = run_in_background(config)
+    peer = Px4SitlPeer(("127.0.0.1", port), boot_sensors=10)
+    try:
+        peer.connect(timeout=20.0)  # PX4 retries until the simulator listens
+        peer.run(sensors, timeout=20.0)
+        th.join(20)
+    finally:
+        peer.close()
+    assert "error" not in result, result.get("error")
+    return result, peer
+
+
 def test_lockstep_values_and_rates() -> None:
     chunks = [make_chunk(200, start=0), make_chunk(200, start=200)]  # 2 s at 200 Hz
     whole = concat_chunks(chunks)
@@ -330,15 +345,7 @@ def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path)
         imu_rate_hz=250.0, duration_s=1.0, chunk_s=0.3, quiet=True, seed=4,
         sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
     )
-    th, result = run_in_background(config)
-    peer = Px4SitlPeer(("127.0.0.1", port), boot_sensors=10)
-    try:
-        peer.connect(timeout=20.0)  # PX4 retries until the simulator listens
-        peer.run(250, timeout=20.0)
-        th.join(20)
-    finally:
-        peer.close()
-    assert "error" not in result, result.get("error")
+    result, peer = run_against_peer(config, port, 250)
     assert result["status"] == "ok"
     data = np.load(npz)
     n = len(data["t_s"])
@@ -379,15 +386,7 @@ def test_virtual_gnss_fixes_go_out_as_hil_gps(tmp_path: Path) -> None:
         gnss={"rate_hz": 5.0, "model": "white"},
         sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
     )
-    th, result = run_in_background(config)
-    peer = Px4SitlPeer(("127.0.0.1", port), boot_sensors=10)
-    try:
-        peer.connect(timeout=20.0)
-        peer.run(500, timeout=20.0)
-        th.join(20)
-    finally:
-        peer.close()
-    assert "error" not in result, result.get("error")
+    result, peer = run_against_peer(config, port, 500)
     data = np.load(npz)
     valid = data["gnss_valid"] > 0
     assert valid.sum() == 10 and len(peer.rx.gps) == 10  # 2 s at 5 Hz
