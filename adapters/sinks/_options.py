@@ -51,24 +51,23 @@ def as_bool(value: Any, name: str) -> bool:
     raise UsageError(f"option {name} must be true or false, got {value!r}")
 
 
-def as_positive_float(value: Any, name: str) -> float:
+def _finite_float(value: Any, name: str, ok: Callable[[float], bool], want: str) -> float:
+    """``value`` as a finite float for which ``ok`` holds; else UsageError "must be ``want``"."""
     try:
         out = float(value)
     except (TypeError, ValueError) as err:
         raise UsageError(f"option {name} must be a number, got {value!r}") from err
-    if not math.isfinite(out) or out <= 0:
-        raise UsageError(f"option {name} must be a positive number, got {value!r}")
+    if not (math.isfinite(out) and ok(out)):
+        raise UsageError(f"option {name} must be {want}, got {value!r}")
     return out
+
+
+def as_positive_float(value: Any, name: str) -> float:
+    return _finite_float(value, name, lambda x: x > 0, "a positive number")
 
 
 def as_nonnegative_float(value: Any, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"option {name} must be a number, got {value!r}") from err
-    if not math.isfinite(out) or out < 0:
-        raise UsageError(f"option {name} must be a number >= 0, got {value!r}")
-    return out
+    return _finite_float(value, name, lambda x: x >= 0, "a number >= 0")
 
 
 def as_vector(value: Any, name: str, n: int = 3) -> Array:
