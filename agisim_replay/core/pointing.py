@@ -44,7 +44,7 @@ from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, PlatformState, PoseTruth
 from . import earth
 from .gimbal_profiles import check_options
-from .rotation import cross
+from .rotation import cross, mtv
 
 Array = np.ndarray
 TWO_PI = 2.0 * math.pi
@@ -189,17 +189,11 @@ def vadd(a: Vec, b: Vec) -> Vec:
 
 
 # --------------------------------------------------------------------- platform jets
-def _mtv(C: Array, x: Array) -> Array:
-    """C^T x for (N, 3, 3), (N, 3) with plain elementwise products (no einsum/BLAS paths, whose
-    rounding can depend on the array's length or alignment: chunk invariance is bitwise)."""
-    return C[:, 0, :] * x[:, 0:1] + C[:, 1, :] * x[:, 1:2] + C[:, 2, :] * x[:, 2:3]
-
-
 def body_jet(st: PlatformState, x: Jet) -> Jet:
     """y = C_e_bc x (ECEF (N, 3) jet -> resolved in b_c), with (C^T)' = -[w×] C^T,
     (C^T)'' = ([w×]² - [alpha×]) C^T, w = omega_eb_b."""
     w, al = st.omega_eb_b, st.alpha_eb_b
-    y0, y1, y2 = _mtv(st.C_b_e, x.v), _mtv(st.C_b_e, x.d), _mtv(st.C_b_e, x.dd)
+    y0, y1, y2 = mtv(st.C_b_e, x.v), mtv(st.C_b_e, x.d), mtv(st.C_b_e, x.dd)
     wy0 = cross(w, y0)
     return Jet(y0, y1 - wy0, y2 - 2.0 * cross(w, y1) - cross(al, y0) + cross(w, wy0))
 
@@ -215,7 +209,7 @@ def geodetic_jets(st: PlatformState) -> tuple[Jet, Jet]:
     lamd = v_n[:, 1] / ((R_E + h) * cL)
     hd = -v_n[:, 2]
     w_en = np.stack([lamd * cL, -Ld, -lamd * sL], -1)
-    vn_d = _mtv(Cne, st.a_e) - cross(w_en, v_n)
+    vn_d = mtv(Cne, st.a_e) - cross(w_en, v_n)
     Ldd = (vn_d[:, 0] - Ld * (dR_N * Ld + hd)) / (R_N + h)
     lamdd = (vn_d[:, 1] - lamd * ((dR_E * Ld + hd) * cL - (R_E + h) * sL * Ld)) / ((R_E + h) * cL)
     return Jet(lat, Ld, Ldd), Jet(lon, lamd, lamdd)

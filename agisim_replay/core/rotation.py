@@ -150,7 +150,8 @@ def transpose(C: Array) -> Array:
 
 
 def mv(C: Array, v: Array) -> Array:
-    """Stacked matrix-vector product C @ v: (N, 3, 3) x (N, 3) -> (N, 3) (also (..., 3, 3) x (..., 3))."""
+    """Stacked matrix-vector product C @ v: (N, 3, 3) x (N, 3) -> (N, 3) (also (..., 3, 3) x (..., 3));
+    elementwise for (N, 3, 3) x (N, 3), as :func:`mtv`."""
     if C.ndim != 3 or v.ndim != 2:
         return np.einsum("...ij,...j->...i", C, v)
     out = np.empty(np.broadcast_shapes(C.shape[:-1], v.shape))
@@ -161,7 +162,9 @@ def mv(C: Array, v: Array) -> Array:
 
 
 def mtv(C: Array, v: Array) -> Array:
-    """Stacked transposed product C^T @ v: (N, 3, 3) x (N, 3) -> (N, 3) (also (..., 3, 3) x (..., 3))."""
+    """Stacked transposed product C^T @ v: (N, 3, 3) x (N, 3) -> (N, 3) (also (..., 3, 3) x (..., 3)).
+    For (N, 3, 3) x (N, 3), plain elementwise products: no einsum/BLAS path, whose rounding can
+    depend on the array's length or alignment, so a row's result does not depend on N."""
     if C.ndim != 3 or v.ndim != 2:
         return np.einsum("...ji,...j->...i", C, v)
     out = np.empty(np.broadcast_shapes(C.shape[:-1], v.shape))

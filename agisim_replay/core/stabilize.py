@@ -69,7 +69,7 @@ from .pointing import (
     pointing_error,
     solve_continuous,
 )
-from .rotation import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, transpose
+from .rotation import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, mtv, transpose
 
 Array = np.ndarray
 TWO_PI = 2.0 * math.pi
@@ -297,7 +297,7 @@ class StabilizeProfile(GimbalProfile):
             ang, pan_carry = solve_continuous(st, self.target, pan_carry)
             theta, theta_dot = ang.theta_rad, ang.theta_dot
             R = C_gR_bc(theta)
-            w_gR = _rt_v(R, w_ibc_bc)
+            w_gR = mtv(R, w_ibc_bc)
             rel = _joint_rate_vec(theta, theta_dot)
             w_ff = (w_gR + rel) @ M  # C_gR_bI = M^T: (M^T x) as row @ M
         else:
@@ -306,16 +306,16 @@ class StabilizeProfile(GimbalProfile):
             rpy = dcm_to_euler(Mt)
             theta = np.stack([rpy[:, 2], rpy[:, 1], rpy[:, 0]], -1)
             theta[:, 0] = _unwrap_pan(theta[:, 0], cmd_pan)
-            w_ff = _rt_v(np.broadcast_to(self.C_hold, (len(st), 3, 3)), w_in_n)  # b_I fixed in n: rate of n
+            w_ff = mtv(np.broadcast_to(self.C_hold, (len(st), 3, 3)), w_in_n)  # b_I fixed in n: rate of n
             R = C_gR_bc(theta)
-            w_gR = _rt_v(R, w_ibc_bc)
+            w_gR = mtv(R, w_ibc_bc)
             theta_dot = joint_rates_for(theta, w_ff @ M.T - w_gR)
         cmd_pan = float(theta[-1, 0])
         on = (st.t_s - self.stream_t0 >= self.params.step_at_s - 1e-9)[:, None] & np.any(self.params.step != 0.0)
         theta_c = theta + np.where(on, self.params.step, 0.0)
         C_cmd = C_bc_n @ C_gR_bc(theta_c) @ M
         if self.target is None:
-            w_ff = _rt_v(C_cmd, w_in_n)  # the (stepped) commanded attitude is fixed in n
+            w_ff = mtv(C_cmd, w_in_n)  # the (stepped) commanded attitude is fixed in n
         return Command(theta_c, C_cmd, w_ff, w_in_n, theta_dot), pan_carry, cmd_pan
 
     # ------------------------------------------------------------------ reset
@@ -491,11 +491,6 @@ class StabilizeProfile(GimbalProfile):
             perr = np.arctan2(np.linalg.norm(np.cross(s_true, s_cmd), axis=1), np.sum(s_true * s_cmd, axis=1))
         return {"gimbal_cmd_rad": cmd.theta, "gimbal_rate_rps": rate, "attitude_error_rad": att,
                 "pointing_error_rad": perr}
-
-
-def _rt_v(R: Array, w: Array) -> Array:
-    """R^T w for (N, 3, 3), (N, 3), elementwise (bitwise independent of N)."""
-    return R[:, 0, :] * w[:, 0:1] + R[:, 1, :] * w[:, 1:2] + R[:, 2, :] * w[:, 2:3]
 
 
 def _joint_rate_vec(theta: Array, theta_dot: Array) -> Array:
