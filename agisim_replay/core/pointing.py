@@ -44,7 +44,7 @@ from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, PlatformState, PoseTruth
 from . import earth
 from .gimbal_profiles import check_options
-from .rotation import cross, mtv
+from .rotation import angle_between, cross, mtv
 
 Array = np.ndarray
 TWO_PI = 2.0 * math.pi
@@ -445,7 +445,7 @@ def pointing_error(imu: PoseTruth, target_e: Array, sensor_axis_bI: Array) -> Ar
     r, _, C_b_e = earth.ecef_pose(imu.lat_rad, imu.lon_rad, imu.h_m, np.zeros((len(imu.h_m), 3)), imu.C_b_n)
     los = target_e[None, :] - r
     s = C_b_e @ sensor_axis_bI
-    return np.arctan2(np.linalg.norm(np.cross(s, los), axis=1), np.sum(s * los, axis=1))
+    return angle_between(s, los)
 
 
 class PointProfile(GimbalProfile):

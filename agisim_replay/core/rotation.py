@@ -144,6 +144,12 @@ def cross(a: Array, b: Array) -> Array:
     return out
 
 
+def angle_between(a: Array, b: Array) -> Array:
+    """Angle (N,) rad between the vectors a and b (N, 3): atan2(|a × b|, a · b), accurate near
+    0 and pi (where arccos of the normalised dot product is not)."""
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+
+
 def transpose(C: Array) -> Array:
     """Transpose of a stack of matrices (..., 3, 3)."""
     return np.swapaxes(C, -1, -2)

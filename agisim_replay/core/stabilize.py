@@ -69,7 +69,7 @@ from .pointing import (
     pointing_error,
     solve_continuous,
 )
-from .rotation import dcm_to_euler, dcm_to_rotvec, euler_to_dcm, mtv, transpose
+from .rotation import angle_between, dcm_to_euler, dcm_to_rotvec, euler_to_dcm, mtv, transpose
 
 Array = np.ndarray
 TWO_PI = 2.0 * math.pi
@@ -488,7 +488,7 @@ class StabilizeProfile(GimbalProfile):
         else:
             s_true = C_true @ self.sensor_axis
             s_cmd = cmd.C_cmd_n @ self.sensor_axis
-            perr = np.arctan2(np.linalg.norm(np.cross(s_true, s_cmd), axis=1), np.sum(s_true * s_cmd, axis=1))
+            perr = angle_between(s_true, s_cmd)
         return {"gimbal_cmd_rad": cmd.theta, "gimbal_rate_rps": rate, "attitude_error_rad": att,
                 "pointing_error_rad": perr}
 
