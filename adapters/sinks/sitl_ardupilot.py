@@ -117,16 +117,13 @@ def listen_socket(kind: str, host: str, port: int, peer: str) -> socket.socket:
     return sock
 
 
-wgs84_radii = radii  #: (R_N, R_E) at a geodetic latitude (the core's WGS84 model)
-
-
 def ned_offset(
     lat_rad: Array, lon_rad: Array, h_m: Array, lat0: float, lon0: float, h0: float
 ) -> Array:
     """Curvilinear NED offsets (N, 3) m of geodetic points from (lat0, lon0, h0)."""
     lat_m = 0.5 * (lat_rad + lat0)
     h_mid = 0.5 * (h_m + h0)
-    R_N, R_E = wgs84_radii(lat_m)
+    R_N, R_E = radii(lat_m)  # the core's WGS84 model
     dlon = (lon_rad - lon0 + np.pi) % (2 * np.pi) - np.pi
     return np.stack(
         [(lat_rad - lat0) * (R_N + h_mid), dlon * (R_E + h_mid) * np.cos(lat_m), -(h_m - h0)],

@@ -164,6 +164,29 @@ class _Rate:
         return False
 
 
+
+def _i32(x: Array) -> list[int]:
+    return np.clip(np.round(x), -(2**31), 2**31 - 1).astype(np.int64).tolist()
+
+
+def _i16(x: Array) -> list[int]:
+    return np.clip(np.round(x), -32768, 32767).astype(np.int64).tolist()
+
+
+def _hil_gps_fields(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array, prefix: str = "") -> dict[str, list[Any]]:
+    """HIL_GPS fields per row: lat/lon 1e-7 deg, alt mm, ground speed and NED velocity cm/s,
+    course over ground cdeg (65535, unknown, below 0.1 m/s); keys ``prefix`` + name."""
+    speed = np.hypot(v_n[:, 0], v_n[:, 1])
+    cog_deg = np.degrees(np.arctan2(v_n[:, 1], v_n[:, 0])) % 360.0
+    return {
+        prefix + "lat_e7": _i32(np.degrees(lat_rad) * 1e7),
+        prefix + "lon_e7": _i32(np.degrees(lon_rad) * 1e7),
+        prefix + "alt_mm": _i32(h_m * 1e3),
+        prefix + "vel_cms": np.clip(np.round(speed * 100), 0, 65534).astype(np.int64).tolist(),
+        prefix + "vned_cms": np.stack([_i16(v_n[:, i] * 100) for i in range(3)], 1).tolist(),
+        prefix + "cog": np.where(speed >= 0.1, np.round(cog_deg * 100).astype(np.int64) % 36000, 65535).tolist(),
+    }
+
 class Px4SimulatorBridge(ImuSink):
     """PX4 simulator MAVLink interface over TCP: HIL_SENSOR/HIL_GPS, lockstep on actuators."""
 
@@ -432,34 +455,15 @@ class Px4SimulatorBridge(ImuSink):
         quat = dcm_to_quat(C)
         check_finite(chunk, {"accel": sig.f_ibI_bI, "gyro": sig.omega_ibI_bI, "velocity": v_n,
                              "attitude": quat, "height": imu.h_m}, "sitl+px4")
-        lat_deg, lon_deg = np.degrees(imu.lat_rad), np.degrees(imu.lon_rad)
-        speed = np.hypot(v_n[:, 0], v_n[:, 1])
-        cog_deg = np.degrees(np.arctan2(v_n[:, 1], v_n[:, 0])) % 360.0
-        cog = np.where(speed >= 0.1, np.round(cog_deg * 100).astype(np.int64) % 36000, 65535)
-
-        def i32(x: Array) -> list[int]:
-            return np.clip(np.round(x), -(2**31), 2**31 - 1).astype(np.int64).tolist()
-
-        def i16(x: Array) -> list[int]:
-            return np.clip(np.round(x), -32768, 32767).astype(np.int64).tolist()
-
         true = chunk.true
-        gps = {}
+        gps = _hil_gps_fields(imu.lat_rad, imu.lon_rad, np.asarray(imu.h_m), v_n)
         if "gnss_valid" in chunk.extra:  # the run's virtual GNSS (--gnss) replaces the truth fixes
             ex = chunk.extra
             valid = np.asarray(ex["gnss_valid"], dtype=bool)
             g_v = np.where(valid[:, None], np.nan_to_num(np.asarray(ex["gnss_v_n"], dtype=float)), 0.0)
-            g_speed = np.hypot(g_v[:, 0], g_v[:, 1])
-            g_cog = np.degrees(np.arctan2(g_v[:, 1], g_v[:, 0])) % 360.0
-            gps = {
-                "gnss_valid": valid.tolist(),
-                "g_lat_e7": i32(np.degrees(np.nan_to_num(ex["gnss_lat_rad"])) * 1e7),
-                "g_lon_e7": i32(np.degrees(np.nan_to_num(ex["gnss_lon_rad"])) * 1e7),
-                "g_alt_mm": i32(np.nan_to_num(np.asarray(ex["gnss_h_m"], dtype=float)) * 1e3),
-                "g_vel_cms": np.clip(np.round(g_speed * 100), 0, 65534).astype(np.int64).tolist(),
-                "g_vned_cms": np.stack([i16(g_v[:, i] * 100) for i in range(3)], 1).tolist(),
-                "g_cog": np.where(g_speed >= 0.1, np.round(g_cog * 100).astype(np.int64) % 36000, 65535).tolist(),
-            }
+            gps |= {"gnss_valid": valid.tolist()} | _hil_gps_fields(
+                np.nan_to_num(ex["gnss_lat_rad"]), np.nan_to_num(ex["gnss_lon_rad"]),
+                np.nan_to_num(np.asarray(ex["gnss_h_m"], dtype=float)), g_v, prefix="g_")
         return gps | {
             "acc": np.asarray(sig.f_ibI_bI, dtype=float).tolist(),
             "gyro": np.asarray(sig.omega_ibI_bI, dtype=float).tolist(),
@@ -468,16 +472,10 @@ class Px4SimulatorBridge(ImuSink):
             "temp_c": (T - 273.15).tolist(),
             "alt_m": np.asarray(imu.h_m, dtype=float).tolist(),
             "diff_hpa": diff_hpa.tolist(),
-            "lat_e7": i32(lat_deg * 1e7),
-            "lon_e7": i32(lon_deg * 1e7),
-            "alt_mm": i32(np.asarray(imu.h_m) * 1e3),
-            "vel_cms": np.clip(np.round(speed * 100), 0, 65534).astype(np.int64).tolist(),
-            "vned_cms": np.stack([i16(v_n[:, i] * 100) for i in range(3)], 1).tolist(),
-            "cog": cog.astype(np.int64).tolist(),
             "quat": quat.tolist(),
             "rates": np.asarray(true.omega_ibI_bI, dtype=float).tolist(),
             "acc_mg": np.stack(
-                [i16(true.f_ibI_bI[:, i] / 9.80665 * 1e3) for i in range(3)], 1
+                [_i16(true.f_ibI_bI[:, i] / 9.80665 * 1e3) for i in range(3)], 1
             ).tolist(),
             "tas_cms": np.clip(np.round(np.linalg.norm(v_n, axis=1) * 100), 0, 65535)
             .astype(np.int64).tolist(),
