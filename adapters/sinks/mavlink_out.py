@@ -173,6 +173,15 @@ def to_cdegc(temperature_c: float | None) -> int:
     return v if v != 0 else 1
 
 
+
+def gps_velocity_fields(v_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MAVLink's GPS velocity fields (GPS_RAW_INT, HIL_GPS) from NED velocity (N, 3) m/s:
+    ground speed cm/s (0..65534) and course over ground cdeg (0..35999; 65535, unknown, below
+    0.1 m/s), as int64."""
+    speed = np.hypot(v_n[:, 0], v_n[:, 1])
+    cog = np.round((np.degrees(np.arctan2(v_n[:, 1], v_n[:, 0])) % 360.0) * 100).astype(np.int64) % 36000
+    return np.clip(np.round(speed * 100), 0, 65534).astype(np.int64), np.where(speed >= 0.1, cog, 65535)
+
 # ---------------------------------------------------------------- transports
 class _Transport:
     label = ""
@@ -854,11 +863,7 @@ class MavlinkSink(ImuSink):
         alt_mm = np.round(np.asarray(ex["gnss_h_m"], dtype=float)[idx] * 1e3)
         rec["alt"] = alt_mm
         rec["alt_ellipsoid"] = alt_mm
-        v = np.asarray(ex["gnss_v_n"], dtype=float)[idx]
-        speed = np.hypot(v[:, 0], v[:, 1])
-        rec["vel"] = np.clip(np.round(speed * 100), 0, 65534)
-        cog = np.round((np.degrees(np.arctan2(v[:, 1], v[:, 0])) % 360.0) * 100) % 36000
-        rec["cog"] = np.where(speed >= 0.1, cog, 65535)
+        rec["vel"], rec["cog"] = gps_velocity_fields(np.asarray(ex["gnss_v_n"], dtype=float)[idx])
         rec["eph"] = 65535
         rec["epv"] = 65535
         rec["satellites_visible"] = np.clip(np.asarray(ex["gnss_n_sat"])[idx], 0, 254)

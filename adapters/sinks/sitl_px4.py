@@ -56,6 +56,7 @@ from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
 from ._options import as_bool, as_choice, as_positive_float, collect_options
+from .mavlink_out import gps_velocity_fields
 from .sitl_ardupilot import check_finite, listen_socket, parse_endpoint
 
 Array = np.ndarray
@@ -176,15 +177,14 @@ def _i16(x: Array) -> list[int]:
 def _hil_gps_fields(lat_rad: Array, lon_rad: Array, h_m: Array, v_n: Array, prefix: str = "") -> dict[str, list[Any]]:
     """HIL_GPS fields per row: lat/lon 1e-7 deg, alt mm, ground speed and NED velocity cm/s,
     course over ground cdeg (65535, unknown, below 0.1 m/s); keys ``prefix`` + name."""
-    speed = np.hypot(v_n[:, 0], v_n[:, 1])
-    cog_deg = np.degrees(np.arctan2(v_n[:, 1], v_n[:, 0])) % 360.0
+    vel, cog = gps_velocity_fields(v_n)
     return {
         prefix + "lat_e7": _i32(np.degrees(lat_rad) * 1e7),
         prefix + "lon_e7": _i32(np.degrees(lon_rad) * 1e7),
         prefix + "alt_mm": _i32(h_m * 1e3),
-        prefix + "vel_cms": np.clip(np.round(speed * 100), 0, 65534).astype(np.int64).tolist(),
+        prefix + "vel_cms": vel.tolist(),
         prefix + "vned_cms": np.stack([_i16(v_n[:, i] * 100) for i in range(3)], 1).tolist(),
-        prefix + "cog": np.where(speed >= 0.1, np.round(cog_deg * 100).astype(np.int64) % 36000, 65535).tolist(),
+        prefix + "cog": cog.tolist(),
     }
 
 class Px4SimulatorBridge(ImuSink):
