@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agisim_replay.core import earth
+from agisim_replay.core.earth import OMEGA_IE, C_n_e, geodetic_to_ecef
 from agisim_replay.core.rotation import dcm_to_quat
 from agisim_replay.records import GimbalGeometry
 
@@ -25,10 +25,6 @@ Array = np.ndarray
 M_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 #: NED -> ENU coordinates: (e, n, u) = (n_E, n_N, -n_D).
 P_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-
-OMEGA_IE = earth.OMEGA_IE
-geodetic_to_ecef = earth.geodetic_to_ecef
-C_n_e = earth.C_n_e
 
 
 def ros_orientation(C_b_n: Array) -> Array:
