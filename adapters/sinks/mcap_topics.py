@@ -187,6 +187,14 @@ class Derived:
             out.append((parent, child, np.asarray(t), quat_xyzw(np.asarray(R))))
         return out
 
+    def tf_columns(self, sel: Array) -> dict[str, Array]:
+        """:meth:`tf` as encoder columns: ``stamp`` and per link i ``t{i}``, ``q{i}``."""
+        cols: dict[str, Array] = {"stamp": self.t_ns[sel]}
+        for i, (_, _, t, q) in enumerate(self.tf(sel)):
+            cols[f"t{i}"] = t
+            cols[f"q{i}"] = q
+        return cols
+
 
 @dataclass
 class Topic:
@@ -335,11 +343,7 @@ def ros2_topics(info: Any) -> list[Topic]:
         return enc
 
     def tf_enc(d: Derived, sel: Array) -> Array:
-        cols: dict[str, Array] = {"stamp": d.t_ns[sel]}
-        for i, (_, _, t, q) in enumerate(d.tf(sel)):
-            cols[f"t{i}"] = t
-            cols[f"q{i}"] = q
-        return tf.encode(len(sel), cols, H)
+        return tf.encode(len(sel), d.tf_columns(sel), H)
 
     def js_enc(d: Derived, sel: Array) -> Array:
         return js.encode(len(sel), {"stamp": d.t_ns[sel], "pos": d.c.gimbal_rad[sel]}, H)
@@ -551,11 +555,7 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
         return enc
 
     def tf_enc(d: Derived, sel: Array) -> Any:
-        cols: dict[str, Array] = {"stamp": d.t_ns[sel]}
-        for i, (_, _, t, q) in enumerate(d.tf(sel)):
-            cols[f"t{i}"] = t
-            cols[f"q{i}"] = q
-        return tf.encode(cols)
+        return tf.encode(d.tf_columns(sel))
 
     def gim_enc(d: Derived, sel: Array) -> Any:
         return gim.encode({"stamp": d.t_ns[sel], "g": d.c.gimbal_rad[sel]})
