@@ -49,7 +49,8 @@ log = logging.getLogger("agisim_replay")
 Array = np.ndarray
 
 #: keys every source may receive in ``source_options``
-COMMON_SOURCE_OPTIONS = {"truth", "max_gap_s", "strict", "smoothing", "jsbsim_root", "imu_rate_hz"}
+COMMON_SOURCE_OPTIONS = {"truth", "max_gap_s", "strict", "smoothing", "jsbsim_root", "imu_rate_hz", "origin",
+                         "imu_range_mps2"}
 
 
 @dataclass
@@ -172,7 +173,10 @@ class Simulation:
         # --- end of the gimbal-control hook
         self.model = make_error_model(config.imu, dict(config.imu_options), config.seed)
         if source is None:
-            opts = {"imu_rate_hz": float(config.imu_rate_hz), **config.source_options}
+            # the accelerometer range of the simulated IMU: log sources name the stretches of
+            # truth beyond it (plausibility gate)
+            rng = float(np.min(np.broadcast_to(self.model.params.accel_range_mps2, 3)))
+            opts = {"imu_rate_hz": float(config.imu_rate_hz), "imu_range_mps2": rng, **config.source_options}
             source = make_source(config.source, opts)
         self.source = source
         self.samples = 0

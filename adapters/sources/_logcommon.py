@@ -47,9 +47,11 @@ Array = np.ndarray
 
 log = logging.getLogger("agisim_replay")
 
-#: Option keys the pipeline passes to every source; log sources read the first five.
+#: Option keys the pipeline passes to every source; log sources read truth, max_gap_s,
+#: strict, smoothing, origin and imu_range_mps2.
 COMMON_KEYS = frozenset(
-    {"truth", "max_gap_s", "strict", "smoothing", "imu_rate_hz", "jsbsim_root", "gimbal"}
+    {"truth", "max_gap_s", "strict", "smoothing", "imu_rate_hz", "jsbsim_root", "gimbal", "origin",
+     "imu_range_mps2"}
 )
 
 #: GPS epoch (1980-01-06) in Unix seconds.
@@ -78,10 +80,10 @@ class LogOptions:
     """Validated options of a log source.
 
     truth: "nav" (the autopilot's navigation solution) or "sim" (simulator truth in SITL logs);
-    max_gap_s: a hole longer than this (s) in any stream splits the run; strict: a split or an
-    invalid-data fallback is an error instead; smoothing_hz: low-pass of the velocity in the
-    resampler (option ``smoothing``: absent -> DEFAULT_SMOOTHING_HZ, 0/"off" -> None = exact
-    interpolation of every sample); extra: the source's own keys.
+    max_gap_s: a hole longer than this (s) in any stream splits the run; strict: a split, an
+    invalid-data fallback or an implausible stretch is an error instead; smoothing_hz: low-pass
+    of the velocity in the resampler (option ``smoothing``: absent -> DEFAULT_SMOOTHING_HZ,
+    0/"off" -> None = exact interpolation of every sample); extra: the source's own keys.
     """
 
     truth: str = "nav"
@@ -89,6 +91,11 @@ class LogOptions:
     strict: bool = False
     smoothing_hz: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    #: geodetic reference (lat_deg, lon_deg, alt_m AMSL) of a log's local position where the log
+    #: has none (option ``origin``, CLI ``--origin LAT,LON,ALT``)
+    origin: tuple[float, float, float] | None = None
+    #: accelerometer range (m/s²) of the IMU the run simulates (plausibility gate), inf = none
+    imu_range_mps2: float = math.inf
 
 
 def _as_bool(name: str, value: Any) -> bool:
@@ -138,7 +145,24 @@ def parse_options(options: dict[str, Any] | None, own: dict[str, Any]) -> LogOpt
         smoothing = _as_pos_float("smoothing", raw)
     extra = {k: opts.get(k, default) for k, default in own.items()}
     assert max_gap is not None
-    return LogOptions(truth, max_gap, strict, smoothing, extra)
+    rng = opts.get("imu_range_mps2")
+    imu_range = math.inf if rng is None else float(rng)
+    return LogOptions(truth, max_gap, strict, smoothing, extra, parse_origin(opts.get("origin")),
+                      imu_range if imu_range > 0 else math.inf)
+
+
+def parse_origin(value: Any) -> tuple[float, float, float] | None:
+    """Option ``origin``: "LAT,LON,ALT" (deg, deg, m AMSL) or a sequence of 3 numbers; None = unset."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    parts: Any = value.split(",") if isinstance(value, str) else value
+    try:
+        lat, lon, alt = (float(x) for x in parts)
+    except (TypeError, ValueError):
+        raise UsageError(f"origin must be LAT,LON,ALT (degrees, degrees, metres), got {value!r}") from None
+    if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
+        raise UsageError(f"origin must be LAT,LON,ALT with |LAT| <= 90 and |LON| <= 180, got {value!r}")
+    return lat, lon, alt
 
 
 # ------------------------------------------------------------------ small helpers
@@ -233,6 +257,45 @@ class NavLog:
     att: Stream
     gimbal: Stream | None = None
     notes: list[str] = field(default_factory=list)
+    #: the estimator's own reset records (the parser fills them; :func:`repair` applies them)
+    resets: list[Reset] = field(default_factory=list)
+    #: every event removed from the streams, recorded or detected (:func:`repair` fills it)
+    events: list[NavEvent] = field(default_factory=list)
+
+
+@dataclass
+class Reset:
+    """A jump of the navigation solution that the estimator itself recorded.
+
+    stream: "att", "pos" or "vel"; t_s: time of the first sample after the reset on that
+    stream's clock; delta: att — C_delta_n (3, 3) with ``C_after = C_delta_n @ C_before``;
+    pos — [Δlat rad, Δlon rad, Δh m]; vel — Δv_n (3,) m/s; what/how: words for the note line.
+    """
+
+    stream: str
+    t_s: float
+    delta: Array
+    what: str
+    how: str
+
+
+@dataclass
+class NavEvent:
+    """One event removed from the replayed truth (a note line and a ``describe()`` record)."""
+
+    t_s: float
+    kind: str  # heading, attitude, position, height, velocity, reference
+    what: str  # e.g. "yaw reset of 21.0°"
+    how: str  # the record it came from, or what the detector saw
+    t_end_s: float | None = None  # several detected steps in a row: the last one
+
+    def line(self) -> str:
+        at = f"t = {self.t_s:.2f} s" if self.t_end_s is None else f"t = {self.t_s:.2f}-{self.t_end_s:.2f} s"
+        return f"{at}: {self.what} removed ({self.how})"
+
+    def record(self) -> dict[str, Any]:
+        return {"t_s": round(self.t_s, 6), "t_end_s": None if self.t_end_s is None else round(self.t_end_s, 6),
+                "kind": self.kind, "what": self.what, "how": self.how}
 
 
 @dataclass
@@ -252,6 +315,151 @@ class RecordedImu:
     lpf_gyro_hz: float | None
     lpf_accel_hz: float | None
     offset_m: Array = field(default_factory=lambda: np.zeros(3))
+
+
+# ------------------------------------------------------------------ local positions
+def local_origin(name: str, stream: str, opts: LogOptions, notes: list[str]) -> tuple[float, float, float]:
+    """The reference (lat deg, lon deg, alt m AMSL) of a log whose position is local only: the
+    ``origin`` option, else 0°N 0°E 0 m with a warning (an :class:`InputError` with ``strict``)."""
+    if opts.origin is not None:
+        lat, lon, alt = opts.origin
+        notes.append(f"reference: origin {lat:.7f}, {lon:.7f}, {alt:.1f} m given by the user (the log has none)")
+        log.info("%s: %s has no global reference; placed at the given origin", name, stream)
+        return opts.origin
+    msg = f"{name}: {stream} has no global reference"
+    if opts.strict:
+        raise InputError(msg + " (strict; give --origin LAT,LON,ALT)")
+    log.warning("%s: replaying at 0°N 0°E 0 m, whose gravity and earth rate the IMU then feels "
+                "(give --origin LAT,LON,ALT for the real place)", msg)
+    notes.append("reference: none in the log; placed at 0°N 0°E 0 m (no --origin)")
+    return 0.0, 0.0, 0.0
+
+
+def local_to_geodetic(origin: tuple[float, float, float], ned_m: Array, dh_m: float = 0.0) -> Array:
+    """NED positions (N, 3) m from ``origin`` (lat deg, lon deg, alt m; ``dh_m`` added to make the
+    height ellipsoidal) -> [lat_rad, lon_rad, h_m] (N, 3)."""
+    from agisim_replay.core import earth
+
+    lat0, lon0 = np.radians([origin[0]]), np.radians([origin[1]])
+    r0 = earth.geodetic_to_ecef(lat0, lon0, np.array([origin[2] + dh_m]))[0]
+    C = earth.C_n_e(lat0, lon0)[0]
+    lat, lon, h = earth.ecef_to_geodetic(r0 + np.asarray(ned_m, float) @ C.T)
+    return np.column_stack([lat, lon, h])
+
+
+# ------------------------------------------------------------------ resets
+_KIND_OF_STREAM = {"att": "attitude", "pos": "position", "vel": "velocity"}
+
+
+def _epoch_slices(t: Array) -> list[slice]:
+    """Index ranges of a stream between backward time jumps (log restarts)."""
+    cuts = np.flatnonzero(np.diff(t) < 0.0) + 1
+    return [slice(int(a), int(b)) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)], strict=True)]
+
+
+def _apply(stream: Stream, events: list[tuple[float, Array]], attitude: bool) -> None:
+    """Remove ``events`` (t, delta) from ``stream`` in place, epoch by epoch."""
+    from agisim_replay.core import resets as rs
+
+    if not events:
+        return
+    vals = stream.values.copy()
+    for sl in _epoch_slices(stream.t_s):
+        t = stream.t_s[sl]
+        if len(t) == 0:
+            continue
+        mine = [e for e in events if t[0] < e[0] <= t[-1]]
+        if mine:
+            fn = rs.remove_attitude_steps if attitude else rs.remove_offsets
+            vals[sl] = fn(t, vals[sl], mine)
+    stream.values = vals
+
+
+def _group(steps: list[Any], t: Array, join_s: float = 1.0) -> list[list[Any]]:
+    """Detected steps in runs whose consecutive members are at most ``join_s`` apart."""
+    runs: list[list[Any]] = []
+    for s in steps:
+        if runs and t[s.index] - t[runs[-1][-1].index] <= join_s:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    return runs
+
+
+def _position_words(d: Array, lat: float) -> tuple[str, str]:
+    """(kind, words) of a geodetic step [Δlat, Δlon, Δh] at latitude ``lat``."""
+    from agisim_replay.core import earth
+
+    R_N, R_E = earth.radii(np.array([lat]))
+    dn, de = float(d[0] * R_N[0]), float(d[1] * R_E[0] * math.cos(lat))
+    horiz = math.hypot(dn, de)
+    if horiz < 1e-3 * max(abs(float(d[2])), 1e-9):
+        return "height", f"height step of {float(d[2]):+.1f} m"
+    if abs(float(d[2])) < 1e-3 * horiz:
+        return "position", f"horizontal position jump of {horiz:.1f} m"
+    return "position", f"position jump of {horiz:.1f} m horizontally and {float(d[2]):+.1f} m in height"
+
+
+def _deg(rad: float) -> str:
+    d = math.degrees(rad)
+    return f"{d:.2f}°" if d >= 0.01 else "< 0.01°"
+
+
+def repair(nav: NavLog, gyro: tuple[Array, Array] | None, violent_t: Array, opts: LogOptions) -> None:
+    """Remove the estimator's resets from ``nav`` (in place): first the ones the log records
+    (``nav.resets``), then those its own sensors expose (:mod:`agisim_replay.core.resets`):
+    heading jumps that ``gyro`` = (t_s, omega_b rad/s in the attitude's body axes) does not
+    explain (nothing is detected within -1/+2 s of ``violent_t``), position jumps that the
+    logged velocity does not explain. One warning line and one ``nav.events`` record per event."""
+    from agisim_replay.core import resets as rs
+    from agisim_replay.core.rotation import rotvec_to_dcm
+
+    found: list[NavEvent] = []
+    for stream, key, attitude in ((nav.att, "att", True), (nav.pos, "pos", False), (nav.vel, "vel", False)):
+        mine = sorted((r for r in nav.resets if r.stream == key), key=lambda r: r.t_s)
+        _apply(stream, [(r.t_s, r.delta) for r in mine], attitude)
+        found += [NavEvent(r.t_s, _KIND_OF_STREAM[key], r.what, r.how) for r in mine]
+    if gyro is not None and len(gyro[0]) > 1:
+        for sl in _epoch_slices(nav.att.t_s):
+            t, C = nav.att.t_s[sl], nav.att.values[sl]
+            steps = rs.heading_steps(t, C, gyro[0], gyro[1], opts.max_gap_s, violent_t)
+            if steps:
+                _apply(nav.att, [(float(t[s.index]), rotvec_to_dcm(s.delta)) for s in steps], True)
+                for run in _group(steps, t):
+                    total = math.degrees(sum(float(s.delta[2]) for s in run))
+                    n = f" in {len(run)} steps" if len(run) > 1 else ""
+                    found.append(NavEvent(
+                        float(t[run[0].index]), "heading", f"heading jump of {total:+.1f}°{n}",
+                        f"{nav.att.name}: not in the logged gyro; local noise {_deg(max(s.noise for s in run))}",
+                        float(t[run[-1].index]) if len(run) > 1 else None))
+            drifts = rs.heading_drifts(t, nav.att.values[sl], gyro[0], gyro[1], opts.max_gap_s, violent_t)
+            if drifts:
+                _apply(nav.att, [(float(t[s.index]), rotvec_to_dcm(s.delta)) for run in drifts for s in run], True)
+                for run in drifts:
+                    total = math.degrees(sum(float(s.delta[2]) for s in run))
+                    found.append(NavEvent(
+                        float(t[run[0].index - 1]), "heading", f"heading drift of {total:+.1f}°",
+                        f"{nav.att.name}: the logged gyro does not turn with it", float(t[run[-1].index])))
+    for sl in _epoch_slices(nav.pos.t_s):
+        t, llh = nav.pos.t_s[sl], nav.pos.values[sl]
+        vsel = (nav.vel.t_s >= t[0] - opts.max_gap_s) & (nav.vel.t_s <= t[-1] + opts.max_gap_s)
+        tv, vv = nav.vel.t_s[vsel], nav.vel.values[vsel]
+        if len(tv) < 2 or np.any(np.diff(tv) <= 0):
+            continue
+        psteps = rs.position_steps(t, llh, tv, vv, opts.max_gap_s)
+        if not psteps:
+            continue
+        _apply(nav.pos, [(float(t[s.index]), s.delta) for s in psteps], False)
+        for s in psteps:
+            kind, words = _position_words(s.delta, float(llh[s.index, 0]))
+            found.append(NavEvent(float(t[s.index]), kind, words,
+                                  f"{nav.pos.name}: not in the logged velocity; local noise {s.noise:.2f} m"))
+    found.sort(key=lambda e: e.t_s)
+    for ev in found:
+        log.warning("%s: %s", nav.name, ev.line())
+    nav.events.extend(found)
+    if found:
+        nav.notes.append(f"resets: {len(found)} estimator event(s) removed from the truth (see events)")
 
 
 # ------------------------------------------------------------------ interpolation
@@ -443,18 +651,120 @@ def fit_piece(piece: Piece, opts: LogOptions) -> Trajectory:
 
     return fit_trajectory(
         piece.t_s, piece.llh[:, 0], piece.llh[:, 1], piece.llh[:, 2], piece.v_n, piece.C_bc_n,
-        gimbal_rad=piece.gimbal_rad, smoothing_hz=opts.smoothing_hz,
+        gimbal_rad=piece.gimbal_rad, smoothing_hz=velocity_corner_hz(piece.t_s, opts.smoothing_hz),
     )
 
 
-def build_segments(nav: NavLog, opts: LogOptions) -> Iterator[Segment]:
-    """Segments of a log: align, cut at holes and restarts, fit each stretch (lazily)."""
+def velocity_corner_hz(t_s: Array, smoothing_hz: float | None) -> float | None:
+    """The velocity low-pass of a piece: ``smoothing_hz``, at most 0.4 × the piece's sample rate.
+
+    A log's velocity is a series of snapshots of the estimator's state: next to the Nyquist
+    frequency it carries only aliased vibration and quantisation steps (a 1 cm/s step of a 4 Hz
+    ``GLOBAL_POSITION_INT`` reads as 0.05 m/s² through a spline), so the band above 0.4 × the
+    rate is always removed (a 2-pole Butterworth there). None (smoothing off) stays None.
+    """
+    if smoothing_hz is None or len(t_s) < 2:
+        return smoothing_hz
+    fs = (len(t_s) - 1) / float(t_s[-1] - t_s[0])
+    return min(smoothing_hz, 0.4 * fs)
+
+
+# ------------------------------------------------------------------ plausibility
+#: Specific force (m/s²) no flying vehicle's truth reaches: 30 g (aerobatic aircraft sustain
+#: ~10 g; the shared SITL plane's truth peaks at 12.5 g); an impact lasts a few ms and a
+#: navigation solution does not carry it.
+F_CEILING_MPS2 = 30.0 * 9.80665
+#: Speed (m/s) above which a logged vehicle's truth is implausible: ~Mach 1 at sea level.
+SPEED_CEILING_MPS = 340.0
+#: Ellipsoidal height range (m): the lowest land is ~-430 m AMSL (geoid -100...+85 m); the
+#: highest autopilot-flown balloons stay below 50 km.
+HEIGHT_RANGE_M = (-1000.0, 50000.0)
+#: Implausible stretches closer than this (s) are reported as one.
+_JOIN_S = 1.0
+
+
+def stretches(t_s: Array, bad: Array, join_s: float = _JOIN_S) -> list[tuple[float, float]]:
+    """[t_first, t_last] of the runs of ``bad`` (N,) bool, runs closer than ``join_s`` joined."""
+    idx = np.flatnonzero(bad)
+    if len(idx) == 0:
+        return []
+    out: list[list[float]] = [[float(t_s[idx[0]]), float(t_s[idx[0]])]]
+    for i in idx[1:]:
+        t = float(t_s[i])
+        if t - out[-1][1] <= join_s:
+            out[-1][1] = t
+        else:
+            out.append([t, t])
+    return [(a, b) for a, b in out]
+
+
+@dataclass
+class Implausible:
+    """A stretch of the replayed truth that is physically implausible, and why."""
+
+    t0_s: float
+    t1_s: float
+    why: str
+
+    def line(self) -> str:
+        span = f"t = {self.t0_s:.2f} s" if self.t1_s == self.t0_s else f"t = {self.t0_s:.2f}-{self.t1_s:.2f} s"
+        return f"{span}: {self.why}"
+
+
+def physical_check(traj: Trajectory, t_s: Array, range_mps2: float) -> list[Implausible]:
+    """Specific force, speed and height of a fitted trajectory at ``t_s`` against the ceilings
+    above and the simulated IMU's accelerometer range ``range_mps2`` (inf = none)."""
+    from agisim_replay.core import earth
+
+    st = traj.state(t_s)
+    f_e = st.a_e + 2.0 * np.cross(earth.OMEGA_IE_E, st.v_e) - earth.gravity_ecef(st.r_e)
+    f = np.linalg.norm(f_e, axis=1)
+    speed = np.linalg.norm(st.v_e, axis=1)
+    _, _, h = earth.ecef_to_geodetic(st.r_e)
+    tests = [
+        (f > F_CEILING_MPS2, f, "implausible truth: |f| up to {:.0f} m/s² (> 30 g)"),
+        (f > range_mps2, f, "the simulated IMU saturates: |f| up to {:.0f} m/s², beyond its range of "
+         + f"{range_mps2:.0f} m/s²"),
+        (speed > SPEED_CEILING_MPS, speed, "implausible truth: speed up to {:.0f} m/s (> " + f"{SPEED_CEILING_MPS:.0f} m/s)"),
+        (h < HEIGHT_RANGE_M[0], -h, "implausible truth: height down to -{:.0f} m"),
+        (h > HEIGHT_RANGE_M[1], h, "implausible truth: height up to {:.0f} m"),
+    ]
+    out = []
+    for bad, value, words in tests:
+        if range_mps2 == math.inf and "range" in words:
+            continue
+        for a, b in stretches(t_s, bad):
+            sel = (t_s >= a) & (t_s <= b)
+            out.append(Implausible(a, b, words.format(float(np.max(value[sel])))))
+    return out
+
+
+def report_implausible(name: str, found: list[Implausible], strict: bool) -> None:
+    """One warning line per stretch; with ``strict`` the first one is an :class:`InputError`."""
+    for imp in sorted(found, key=lambda x: x.t0_s):
+        msg = f"{name}: {imp.line()}"
+        if strict:
+            raise InputError(msg + " (strict)")
+        log.warning("%s", msg)
+
+
+def build_segments(nav: NavLog, opts: LogOptions, status: list[Implausible] | None = None) -> Iterator[Segment]:
+    """Segments of a log: align, cut at holes and restarts, fit each stretch (lazily), and name
+    the stretches whose truth is implausible (:func:`physical_check`, and ``status``: where the
+    log's own estimator says its solution is bad)."""
     pieces = align(nav, opts)
     for k, p in enumerate(pieces):
         label = f"{nav.name} [{p.t_s[0]:.3f}, {p.t_s[-1]:.3f}] s"
         if len(pieces) > 1:
             label += f" (segment {k + 1}/{len(pieces)})"
-        yield Segment(t0_ns=nav.t0_ns, pieces=iter([fit_piece(p, opts)]), label=label)
+        traj = fit_piece(p, opts)
+        found = physical_check(traj, p.t_s, opts.imu_range_mps2)
+        for st in status or []:
+            a, b = max(st.t0_s, float(p.t_s[0])), min(st.t1_s, float(p.t_s[-1]))
+            if b >= a:
+                found.append(Implausible(a, b, st.why))
+        report_implausible(nav.name, found, opts.strict)
+        yield Segment(t0_ns=nav.t0_ns, pieces=iter([traj]), label=label)
 
 
 class LogSource(TruthSource):
@@ -467,11 +777,40 @@ class LogSource(TruthSource):
     nav: NavLog
 
     def segments(self) -> Iterator[Segment]:
-        yield from build_segments(self.nav, self.opts)
+        yield from build_segments(self.nav, self.opts, self.status_stretches())
+
+    def status_stretches(self) -> list[Implausible]:
+        """Stretches where the log's own estimator flags its solution bad (none by default)."""
+        return []
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
-                "truth": self.opts.truth, "notes": list(self.nav.notes)}
+                "truth": self.opts.truth, "notes": list(self.nav.notes),
+                "events": [e.record() for e in self.nav.events]}
+
+    # -- resets
+    def detection_gyro(self) -> tuple[Array, Array] | None:
+        """(t_s, omega_b) of the log's own gyro, in the attitude's body axes, for
+        :func:`repair`; the first recorded IMU by default."""
+        imus = self.recorded_imus()
+        return (imus[0].t_s, imus[0].gyro) if imus else None
+
+    def recorded_imus(self) -> list[RecordedImu]:
+        return []
+
+    def violent_instants(self) -> Array:
+        """Instants where any recorded IMU saturates or feels an impact (no detection there)."""
+        from agisim_replay.core.resets import violent_instants
+
+        ts = [violent_instants(i.t_s, i.gyro, i.accel) for i in self.recorded_imus()]
+        return np.concatenate(ts) if ts else np.zeros(0)
+
+    def repair_nav(self) -> None:
+        """Remove the estimator's resets from ``self.nav`` (see :func:`repair`); a simulator's
+        state (``truth=sim``) has no estimator, so nothing is done to it."""
+        if self.opts.truth == "sim":
+            return
+        repair(self.nav, self.detection_gyro(), self.violent_instants(), self.opts)
 
 
 def one_line(err: BaseException, limit: int = 160) -> str:
@@ -524,3 +863,30 @@ def gimbal_device_to_joint(name: str, t_s: Array, q: Array, flags: Array, att: S
     ja = mount_to_joint(name, t_s, C, False, att)
     jh = mount_to_joint(name, t_s, C, True, att)
     return Stream(name, t_s, np.where(earth_frame[:, None], ja.values, jh.values))
+
+
+def status_from_flags(t_s: Array, solution: Array, faults: Array | None, what: str) -> list[Implausible]:
+    """Bad-solution stretches from an estimator's status words, on its own clock.
+
+    ``solution``: MAVLink ``EKF_STATUS_FLAGS`` / PX4 ``solution_status_flags`` / ArduPilot
+    ``NKF4.SS`` (bit 0 = attitude valid; 1024 = not initialised in MAVLink); ``faults``: fault
+    words (PX4 ``filter_fault_flags``, ArduPilot ``FS``), non-zero = fault. A log whose
+    estimator never reports a valid attitude (an EKF running beside the AHRS that flies, as in
+    SITL with ``AHRS_EKF_TYPE=10``) says nothing, and nothing is reported. The horizontal
+    velocity bits are not used: estimators clear them without GPS, which the sources handle.
+    """
+    sol = np.asarray(solution).astype(np.int64)
+    if len(sol) == 0 or not np.any(sol & 1):
+        return []
+    first = int(np.flatnonzero(sol & 1)[0])  # before the first valid attitude it is start-up
+    out = []
+    for bad, why in (((sol & 1) == 0, "attitude not valid"), ((sol & 1024) != 0, "not initialised")):
+        bad = bad.copy()
+        bad[:first] = False
+        out += [Implausible(a, b, f"the log's estimator flags its solution bad ({what}: {why})")
+                for a, b in stretches(t_s, bad)]
+    if faults is not None:
+        fl = np.asarray(faults).astype(np.int64)
+        out += [Implausible(a, b, f"the log's estimator flags its solution bad ({what}: filter faults)")
+                for a, b in stretches(t_s, fl != 0)]
+    return out

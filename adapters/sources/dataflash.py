@@ -240,10 +240,12 @@ class DataflashSource(lc.LogSource):
             raise UsageError(f"source option attitude must be att, ekf or ahr2, got {self.attitude!r}")
         self.df = DataflashFile(self.path)
         self.name = self.path
+        self.ekf_status = ""  #: XKF4/NKF4 of the EKF whose velocity is replayed ("" = none)
         self.params = self.df.params
         self.t0_ns = self._epoch()
         try:
             self.nav = self._nav()
+            self.repair_nav()
         except Exception:
             self.df.close()
             raise
@@ -350,12 +352,25 @@ class DataflashSource(lc.LogSource):
         else:
             ekf_name, ekf = self._ekf_table()
             lc.require(len(ekf.get("TimeUS", [])) > 1, f"{self.name}: too few {ekf_name} messages")
+            status = {"XKF1": "XKF4", "NKF1": "NKF4"}.get(ekf_name, "")
+            self.ekf_status = status if df.has(status) else ""
             vel = lc.Stream(ekf_name, _t(ekf), np.column_stack([ekf["VN"], ekf["VE"], ekf["VD"]]))
             notes.append(f"velocity: {ekf_name} VN/VE/VD")
             att = self._attitude(notes)
             pos = self._position(ekf_name, ekf, notes)
         gim = self._gimbal(att)
         return lc.NavLog(self.name, self.t0_ns, pos, vel, att, gim, notes)
+
+    def status_stretches(self) -> list[lc.Implausible]:
+        """``XKF4``/``NKF4`` solution status ``SS`` and fault status ``FS`` of the EKF that gives
+        the velocity (its core); nothing where the simulator state is the truth."""
+        if self.opts.truth == "sim" or not self.ekf_status:
+            return []
+        name = self.ekf_status
+        tab = self._instance(name, "C", self.ekf_core) if "C" in self.df.columns_of(name) else self.df.table(name)
+        if not tab or "SS" not in tab:
+            return []
+        return lc.status_from_flags(_t(tab), tab["SS"], tab.get("FS"), f"{name}.SS/FS")
 
     def _attitude(self, notes: list[str]) -> lc.Stream:
         df = self.df
@@ -385,6 +400,8 @@ class DataflashSource(lc.LogSource):
         if pos and len(pos["TimeUS"]) > 1:
             ok = (pos["Lat"] != 0) | (pos["Lng"] != 0)
             if np.sum(ok) > 1:
+                if self.opts.origin is not None:
+                    lc.log.warning("%s: POS is global; --origin is not used", self.name)
                 notes.append("position: POS Lat/Lng/Alt (AMSL used as ellipsoidal)")
                 return lc.Stream("POS", _t(pos)[ok], np.column_stack(
                     [np.radians(pos["Lat"][ok]), np.radians(pos["Lng"][ok]), pos["Alt"][ok]]))
@@ -404,9 +421,16 @@ class DataflashSource(lc.LogSource):
         a2 = df.table("AHR2", ["TimeUS", "Lat", "Lng", "Alt"])
         if a2 and len(a2["TimeUS"]) > 1:
             ok = (a2["Lat"] != 0) | (a2["Lng"] != 0)
-            notes.append("position: AHR2 Lat/Lng/Alt (AMSL used as ellipsoidal)")
-            return lc.Stream("AHR2", _t(a2)[ok], np.column_stack(
-                [np.radians(a2["Lat"][ok]), np.radians(a2["Lng"][ok]), a2["Alt"][ok]]))
+            if np.sum(ok) > 1:
+                notes.append("position: AHR2 Lat/Lng/Alt (AMSL used as ellipsoidal)")
+                return lc.Stream("AHR2", _t(a2)[ok], np.column_stack(
+                    [np.radians(a2["Lat"][ok]), np.radians(a2["Lng"][ok]), a2["Alt"][ok]]))
+        if "PN" in ekf and len(ekf["PN"]) > 1:
+            # no global position at all: the EKF's local position from the user's origin
+            origin = lc.local_origin(self.name, f"{ekf_name} PN/PE/PD", self.opts, notes)
+            notes.append(f"position: {ekf_name} PN/PE/PD from the origin (no global position in the log)")
+            return lc.Stream(ekf_name, _t(ekf), lc.local_to_geodetic(
+                origin, np.column_stack([ekf["PN"], ekf["PE"], ekf["PD"]])))
         raise SourceError(f"{self.name}: no position (POS, EKF+ORGN or AHR2 messages) in the log")
 
     def _gimbal(self, att: lc.Stream) -> lc.Stream | None:

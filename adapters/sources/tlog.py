@@ -50,7 +50,9 @@ GRAVITY_MSS = 9.80665  #: ArduPilot's GRAVITY_MSS, used by RAW_IMU/SCALED_IMU's 
 _WANT: dict[str, tuple[str, ...]] = {
     "GLOBAL_POSITION_INT": ("time_boot_ms", "lat", "lon", "alt", "vx", "vy", "vz"),
     "GPS_RAW_INT": ("fix_type", "alt", "alt_ellipsoid"),
-    "ATTITUDE": ("time_boot_ms", "roll", "pitch", "yaw"),
+    "LOCAL_POSITION_NED": ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"),
+    "EKF_STATUS_REPORT": ("flags",),
+    "ATTITUDE": ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
     "ATTITUDE_QUATERNION": ("time_boot_ms", "q1", "q2", "q3", "q4"),
     "SIMSTATE": ("roll", "pitch", "yaw", "lat", "lng"),
     "MOUNT_STATUS": ("pointing_a", "pointing_b", "pointing_c"),
@@ -65,6 +67,7 @@ _WANT: dict[str, tuple[str, ...]] = {
 #: messages whose time field is on the autopilot's boot clock, and its scale to seconds
 _BOOT_FIELD = {
     "GLOBAL_POSITION_INT": ("time_boot_ms", 1e-3), "ATTITUDE": ("time_boot_ms", 1e-3),
+    "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
     "ATTITUDE_QUATERNION": ("time_boot_ms", 1e-3),
     "GIMBAL_DEVICE_ATTITUDE_STATUS": ("time_boot_ms", 1e-3),
     "RAW_IMU": ("time_usec", 1e-6), "SCALED_IMU": ("time_boot_ms", 1e-3),
@@ -164,6 +167,7 @@ class TlogSource(lc.LogSource):
         self._select_vehicle()
         self._build_clock()
         self.nav = self._nav()
+        self.repair_nav()
         if self.tl.truncated_at is not None:
             lc.log.warning(
                 "%s: no complete message after byte %d of %d (log cut?); replaying up to t=%.3f s",
@@ -289,15 +293,19 @@ class TlogSource(lc.LogSource):
         m, notes = self.tl.msgs, []
         gpi = m["GLOBAL_POSITION_INT"]
         ok = (gpi["lat"] != 0) | (gpi["lon"] != 0)
-        tp = self._boot_to_t("GLOBAL_POSITION_INT")[ok]
         dh = self._geoid_offset(notes)
-        llh = np.column_stack([np.radians(gpi["lat"][ok] / 1e7), np.radians(gpi["lon"][ok] / 1e7),
-                               gpi["alt"][ok] / 1e3 + dh])
-        lc.require(len(tp) > 1, f"{self.name}: no valid position (all GLOBAL_POSITION_INT at 0, 0)")
-        pos = self._ordered("GLOBAL_POSITION_INT", tp, llh)
-        vel = self._ordered("GLOBAL_POSITION_INT", tp, np.column_stack(
-            [gpi["vx"][ok], gpi["vy"][ok], gpi["vz"][ok]]) / 100.0)
-        notes.append("velocity: GLOBAL_POSITION_INT vx/vy/vz")
+        if np.sum(ok) > 1:
+            if self.opts.origin is not None:
+                lc.log.warning("%s: GLOBAL_POSITION_INT is global; --origin is not used", self.name)
+            tp = self._boot_to_t("GLOBAL_POSITION_INT")[ok]
+            llh = np.column_stack([np.radians(gpi["lat"][ok] / 1e7), np.radians(gpi["lon"][ok] / 1e7),
+                                   gpi["alt"][ok] / 1e3 + dh])
+            pos = self._ordered("GLOBAL_POSITION_INT", tp, llh)
+            vel = self._ordered("GLOBAL_POSITION_INT", tp, np.column_stack(
+                [gpi["vx"][ok], gpi["vy"][ok], gpi["vz"][ok]]) / 100.0)
+            notes.append("velocity: GLOBAL_POSITION_INT vx/vy/vz")
+        else:
+            pos, vel = self._local_nav(notes, dh)
         trim = self._trim()
         if self.opts.truth == "sim":
             ss = m.get("SIMSTATE")
@@ -332,6 +340,20 @@ class TlogSource(lc.LogSource):
         gim = self._gimbal(att)
         return lc.NavLog(self.name, self.t0_ns, pos, vel, att, gim, notes)
 
+    def _local_nav(self, notes: list[str], dh: float) -> tuple[lc.Stream, lc.Stream]:
+        """No global position (GLOBAL_POSITION_INT all at 0, 0): ``LOCAL_POSITION_NED`` from
+        the ``origin`` option, else from 0°N 0°E 0 m with a warning (an error with ``strict``)."""
+        lp = self.tl.msgs.get("LOCAL_POSITION_NED")
+        lc.require(lp is not None and len(lp["_t_us"]) > 1,
+                   f"{self.name}: no valid position (all GLOBAL_POSITION_INT at 0, 0, and no LOCAL_POSITION_NED)")
+        assert lp is not None
+        origin = lc.local_origin(self.name, "LOCAL_POSITION_NED", self.opts, notes)
+        t = self._boot_to_t("LOCAL_POSITION_NED")
+        llh = lc.local_to_geodetic(origin, np.column_stack([lp["x"], lp["y"], lp["z"]]), dh)
+        notes.append("position/velocity: LOCAL_POSITION_NED from the origin (no global position)")
+        return (self._ordered("LOCAL_POSITION_NED", t, llh),
+                self._ordered("LOCAL_POSITION_NED", t, np.column_stack([lp["vx"], lp["vy"], lp["vz"]])))
+
     def _geoid_offset(self, notes: list[str]) -> float:
         g = self.tl.msgs.get("GPS_RAW_INT")
         if g is not None:
@@ -356,6 +378,26 @@ class TlogSource(lc.LogSource):
             j = lc.mount_to_joint("MOUNT_STATUS", t, C, True, att)
             return self._ordered(j.name, j.t_s, j.values)
         return None
+
+    def status_stretches(self) -> list[lc.Implausible]:
+        """``EKF_STATUS_REPORT`` flags (reception time moved onto the boot clock)."""
+        e = self.tl.msgs.get("EKF_STATUS_REPORT")
+        if e is None or len(e["_t_us"]) < 2 or self.opts.truth == "sim":
+            return []
+        t = self._rx_t("EKF_STATUS_REPORT")
+        o = np.argsort(t, kind="stable")
+        return lc.status_from_flags(t[o], e["flags"][o], None, "EKF_STATUS_REPORT")
+
+    def detection_gyro(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``ATTITUDE`` rollspeed/pitchspeed/yawspeed: the AHRS's body rates, on the attitude's
+        own instants (the telemetry IMU is a snapshot at a few Hz), turned into the IMU board
+        axes of the attitude (``AHRS_TRIM``); the recorded IMU where ATTITUDE has none."""
+        a = self.tl.msgs.get("ATTITUDE")
+        if a is not None and len(a["_t_us"]) > 1 and np.any(a["rollspeed"] != 0) | np.any(a["yawspeed"] != 0):
+            w_v = np.column_stack([a["rollspeed"], a["pitchspeed"], a["yawspeed"]])
+            st = self._ordered("ATTITUDE", self._boot_to_t("ATTITUDE"), w_v @ self._trim())
+            return st.t_s, st.values
+        return super().detection_gyro()
 
     # -- for compare
     def recorded_imus(self) -> list[lc.RecordedImu]:

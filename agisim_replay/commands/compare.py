@@ -79,6 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--truth", choices=["nav", "sim"], help="navigation solution (default) or SITL truth")
     parser.add_argument("--smoothing", type=float, metavar="HZ", help="velocity low-pass of the resampler")
     parser.add_argument("--max-gap", type=float, dest="max_gap_s", metavar="S", help="longest gap inside a segment")
+    parser.add_argument("--origin", metavar="LAT,LON,ALT", help="origin of a log whose position is local only")
     parser.add_argument("--source-opt", action="append", default=[], metavar="KEY=VALUE", help="any source option")
 
 
@@ -338,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
     from ..cli import _kv
 
     opts: dict[str, Any] = dict(_kv(x) for x in args.source_opt)
-    for name in ("truth", "smoothing", "max_gap_s"):
+    for name in ("truth", "smoothing", "max_gap_s", "origin"):
         v = getattr(args, name)
         if v is not None:
             opts[name] = v

@@ -350,8 +350,8 @@ def test_bad_files_give_one_clear_error(tmp_path: Path, content: bytes) -> None:
     assert "\n" not in str(err.value) and str(path) in str(err.value)
 
 
-def test_missing_position_or_attitude(tmp_path: Path) -> None:
-    for names, missing in ((["ATT", "NKF1"], "position"), (["NKF1", "POS"], "attitude"), (["ATT", "POS"], "velocity")):
+def test_missing_position_or_attitude(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    for names, missing in ((["NKF1", "POS"], "attitude"), (["ATT", "POS"], "velocity")):
         log = DfLog(names)
         for k in range(10):
             for n in names:
@@ -359,6 +359,24 @@ def test_missing_position_or_attitude(tmp_path: Path) -> None:
         path = log.write(tmp_path / f"no_{missing}.bin")
         with pytest.raises(SourceError, match=missing):
             DataflashSource(str(path), {})
+    # no global position (no POS, no ORGN): the EKF's local PN/PE/PD from --origin; without it,
+    # from 0 N 0 E with a warning that names --origin, and an error with strict
+    log = DfLog(["ATT", "NKF1"])
+    for k in range(10):
+        for n in ("ATT", "NKF1"):
+            log.add(n, 1_000_000 + 100_000 * k, PN=0.5 * k)
+    path = log.write(tmp_path / "local_only.bin")
+    src = DataflashSource(str(path), {"origin": f"{LAT0},{LON0},{ALT0}"})
+    lat, lon, h = src.nav.pos.values[0]
+    assert np.degrees([lat, lon]) == pytest.approx([LAT0, LON0], abs=1e-9) and h == pytest.approx(ALT0)
+    assert src.nav.pos.values[-1, 0] > lat  # 4.5 m north
+    assert any("origin" in n for n in src.nav.notes)
+    with caplog.at_level("WARNING", logger="agisim_replay"):
+        src = DataflashSource(str(path), {})
+    assert np.degrees(src.nav.pos.values[0, :2]) == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert any("--origin" in r.message for r in caplog.records)
+    with pytest.raises(InputError, match="origin"):
+        DataflashSource(str(path), {"strict": True})
 
 
 def test_cut_log_replays_what_it_has(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
