@@ -14,7 +14,8 @@ What is taken from where (``truth="nav"``, the default):
   the AHRS flies on the simulator state, so the velocity is ``SIM2``'s (unless ``ekf_core``
   asks for an EKF).
 * position: ``POS`` Lat/Lng/Alt; without ``POS``, the EKF's PN/PE/PD from its origin
-  (``ORGN`` type 0); without either, ``AHR2`` Lat/Lng/Alt. It need not agree with the
+  (``ORGN`` type 0); without either, ``AHR2`` Lat/Lng/Alt; without any global position, the
+  EKF's PN/PE/PD from option ``origin`` (else 0°N 0°E 0 m, with a warning). It need not agree with the
   velocity (``POS`` may come from another estimator; on one shared log it is 60 m off the
   EKF velocity's integral): :func:`_logcommon.consistent_position` makes the position the
   velocity's integral, pulled onto the logged track only below 0.005 Hz. The altitudes are AMSL and
@@ -23,6 +24,10 @@ What is taken from where (``truth="nav"``, the default):
 * gimbal (``--gimbal source``): ``MNT`` Roll and Pitch (horizon-relative) and yaw (``YawE``
   earth-frame where logged, else ``YawB``/``Yaw`` relative to the nose), degrees, converted to
   joint angles (pan, tilt, roll) with the vehicle attitude (:func:`_logcommon.mount_to_joint`).
+
+Resets: DataFlash carries no reset records; :func:`._logcommon.repair` detects heading jumps
+with the ``IMU`` gyro (ArduPilot's in-flight yaw alignment) and position steps with the
+velocity. ``XKF4``/``NKF4`` ``SS``/``FS`` of the replayed EKF feed the plausibility gate.
 
 ``truth="sim"`` (SITL logs): attitude from ``SIM`` (Q1..Q4 where logged, else Euler), position
 ``SIM`` Lat/Lng/Alt, velocity ``SIM2`` VN/VE/VD; no trim.

@@ -16,6 +16,11 @@ packet]. What is taken from where (``truth="nav"``, the default):
   roll/pitch horizon-relative, yaw relative to the nose), converted to joint angles.
 * ``truth="sim"`` (SITL): ``SIMSTATE`` roll/pitch/yaw and lat/lng; SIMSTATE has no height or
   velocity, so those stay ``GLOBAL_POSITION_INT``'s (noted in ``describe()``).
+* no global position (every ``GLOBAL_POSITION_INT`` at 0, 0: no GPS): ``LOCAL_POSITION_NED``
+  from option ``origin``, else from 0°N 0°E 0 m with a warning.
+* resets: MAVLink carries no reset records; :func:`._logcommon.repair` detects heading jumps
+  with the ``ATTITUDE`` body rates and position steps with the velocity. ``EKF_STATUS_REPORT``
+  feeds the plausibility gate.
 
 Timestamps: the autopilot's own messages carry ``time_boot_ms`` (``time_usec`` for RAW_IMU);
 its samples are evenly spaced on the autopilot's clock, which is also the physical time of

@@ -4,16 +4,27 @@ What is taken from where:
 
 * attitude: ``vehicle_attitude`` ``q`` (w, x, y, z; FRD body -> NED).
 * position and velocity: ``vehicle_local_position`` x/y/z and vx/vy/vz (NED, m and m/s) from
-  its reference ``ref_lat``/``ref_lon`` (deg) and ``ref_alt`` (m AMSL), per sample (a reference
-  change is followed). The height is made ellipsoidal by the median ``alt_ellipsoid - alt`` of
-  ``vehicle_global_position`` (or ``vehicle_gps_position``) where logged, else AMSL is used.
+  its reference ``ref_lat``/``ref_lon`` (deg) and ``ref_alt`` (m AMSL). The height is made
+  ellipsoidal by the median ``alt_ellipsoid - alt`` of ``vehicle_global_position`` (or
+  ``vehicle_gps_position``) where logged, else AMSL is used.
 * validity: samples with ``xy_valid``, ``z_valid``, ``v_xy_valid``, ``v_z_valid`` all set are
   used; invalid stretches inside the log become gaps (split segments). When no sample has valid
   horizontal data but the vertical is valid (e.g. a vehicle on the ground without GPS aiding),
-  the documented fallback holds the vehicle horizontally still (v_xy = 0) at the reference, or
-  at the median ``vehicle_gps_position`` fix when the reference is not valid, with a warning
-  (an :class:`InputError` with ``strict``). Without any valid vertical data it is an error.
-  A reference that is not valid (``xy_global``/``z_global`` = 0) is replaced in the same way.
+  the documented fallback holds the vehicle horizontally still (v_xy = 0) at its first
+  reference, with a warning (an :class:`InputError` with ``strict``). Without any valid
+  vertical data it is an error.
+* reference: samples whose reference is not valid (``xy_global``/``z_global`` = 0 or NaN) take
+  the nearest valid one — the first valid for those before it (local positions are consistent
+  within a reference). Without any valid reference: option ``origin``, else the median
+  ``vehicle_gps_position`` fix, else 0°N 0°E 0 m, with a warning (an error with ``strict``).
+* resets: ``vehicle_attitude.quat_reset_counter``/``delta_q_reset``, the local position's
+  ``{xy,z,vxy,vz}_reset_counter`` with their deltas, and reference changes are the estimator's
+  own records of its jumps; :func:`._logcommon.repair` removes them (and detects the rest with
+  the ``sensor_combined`` gyro). ``estimator_status`` of the primary estimator feeds the
+  plausibility gate.
+* ``truth="sim"`` (PX4 SITL): ``vehicle_attitude_groundtruth`` and
+  ``vehicle_local_position_groundtruth`` (its reference, else the one that puts it on
+  ``vehicle_global_position_groundtruth``); nothing is repaired (a simulator has no estimator).
 
 Gimbal (``--gimbal source``): ``gimbal_device_attitude_status`` q (yaw relative to north or to
 the nose per ``device_flags``, as the MAVLink message), converted to joint angles.
@@ -343,7 +354,11 @@ class UlogSource(lc.LogSource):
             la, lo, hh = earth.ecef_to_geodetic(r_old + C_old[0] @ ned[k])
             d = llh[k] - np.array([la[0], lo[0], hh[0]])
             d[1] = (d[1] + np.pi) % (2 * np.pi) - np.pi
-            resets.append(lc.Reset("pos", float(tu[k]), d, "reference change", f"{name}.ref_lat/ref_lon/ref_alt"))
+            moved_deg = [ref_lat[idx][k] - ref_lat[idx][k - 1], ref_lon[idx][k] - ref_lon[idx][k - 1]]
+            resets.append(lc.Reset("pos", float(tu[k]), d,
+                                   f"reference change of {math.hypot(*moved_deg):.6g}° "
+                                   f"and {ref_alt[idx][k] - ref_alt[idx][k - 1]:+.1f} m",
+                                   f"{name}.ref_lat/ref_lon/ref_alt"))
         return pos, vel, resets
 
     def _reference(self, lp: dict[str, np.ndarray], use: np.ndarray, notes: list[str], name: str,
