@@ -422,6 +422,12 @@ def repair(nav: NavLog, gyro: tuple[Array, Array] | None, violent_t: Array, opts
     if gyro is not None and len(gyro[0]) > 1:
         for sl in _epoch_slices(nav.att.t_s):
             t, C = nav.att.t_s[sl], nav.att.values[sl]
+            bad = rs.gyro_disagreement(t, C, gyro[0], gyro[1], opts.max_gap_s)
+            if bad is not None and bad > rs.GYRO_AGREEMENT:
+                log.warning("%s: the logged gyro does not follow %s (%.0f %% of its rotation unexplained): "
+                            "no heading resets detected", nav.name, nav.att.name, 100 * bad)
+                nav.notes.append(f"resets: gyro and {nav.att.name} disagree ({100 * bad:.0f} %); no heading detection")
+                continue
             steps = rs.heading_steps(t, C, gyro[0], gyro[1], opts.max_gap_s, violent_t)
             if steps:
                 _apply(nav.att, [(float(t[s.index]), rotvec_to_dcm(s.delta)) for s in steps], True)

@@ -273,6 +273,28 @@ def heading_drifts(
     return [run for run in out if run]
 
 
+#: The gyro follows the attitude when its unexplained rotation is under 30 % of its rotation
+#: (intervals that rotate > 0.2°): measured 0.05-0.14 on the shared logs, 0.39-1.34 with the
+#: gyro's x and y swapped; below 20 such intervals the vehicle barely turns and it is not judged.
+GYRO_AGREEMENT = 0.3
+
+
+def gyro_disagreement(t_s: Array, C_bc_n: Array, t_gyro: Array, omega_b: Array, max_gap_s: float) -> float | None:
+    """Sum of |residual| over sum of |gyro rotation| for the intervals that rotate more than
+    0.2° (None when there are fewer than 20): how well a gyro explains an attitude stream —
+    a gyro in other axes than the attitude (a board rotation not applied) gives ~1."""
+    t_s = np.asarray(t_s, dtype=float)
+    if len(t_s) < 8:
+        return None
+    dphi, valid = gyro_rotation(t_s, t_gyro, omega_b, max_gap_s)
+    motion = np.linalg.norm(dphi, axis=1)
+    sel = valid & (motion > np.radians(0.2)) & (np.diff(t_s) <= max_gap_s)
+    if np.sum(sel) < 20:
+        return None
+    res = np.linalg.norm(attitude_residuals(t_s, C_bc_n, dphi), axis=1)
+    return float(np.sum(res[sel]) / np.sum(motion[sel]))
+
+
 def remove_attitude_steps(t_s: Array, C_bc_n: Array, events: list[tuple[float, Array]]) -> Array:
     """Move every stretch before an event by the event's rotation: ``C <- C_delta_n @ C``.
 

@@ -243,3 +243,40 @@ def test_a_boat_at_rest_stays_at_rest_through_the_origin_step(tmp_path: Path) ->
 
 def _fmt(result: dict[str, Any]) -> str:  # pragma: no cover - debugging aid
     return str({k: result[k] for k in ("gyro", "accel")})
+
+
+def test_a_gyro_in_other_axes_switches_heading_detection_off(caplog: pytest.LogCaptureFixture) -> None:
+    """A log whose gyro is not in the attitude's axes (a board rotation not applied) must not
+    have its heading "repaired" from it: detection is switched off with a warning."""
+    from agisim_replay.adapters.sources import _logcommon as lc
+
+    from agisim_replay.core.rotation import euler_to_dcm
+
+    t = np.arange(0.0, 60.0, 0.1)
+    yaw = 0.5 * np.sin(2 * np.pi * t / 7.0)
+    roll = 0.3 * np.sin(2 * np.pi * t / 5.0)
+    C = euler_to_dcm(np.column_stack([roll, np.zeros_like(t), yaw]))
+    # body rates of this motion: p = roll', r = yaw' (pitch 0, small-angle cross terms aside)
+    p = 0.3 * 2 * np.pi / 5.0 * np.cos(2 * np.pi * t / 5.0)
+    r = 0.5 * 2 * np.pi / 7.0 * np.cos(2 * np.pi * t / 7.0)
+    w_true = np.column_stack([p, np.sin(roll) * r, np.cos(roll) * r])
+    llh = np.column_stack([np.full_like(t, 0.8), np.full_like(t, 0.15), np.full_like(t, 100.0)])
+    opts = lc.parse_options({}, {})
+    for w, expect_off in ((w_true, False), (w_true[:, [2, 0, 1]], True)):
+        C_jump = C.copy()
+        C_jump[t >= 30.0] = lc_heading(np.radians(5.0)) @ C_jump[t >= 30.0]
+        nav = lc.NavLog("synthetic", 0, lc.Stream("pos", t, llh), lc.Stream("vel", t, np.zeros((len(t), 3))),
+                        lc.Stream("att", t, C_jump))
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="agisim_replay"):
+            lc.repair(nav, (t, w), np.zeros(0), opts)
+        off = any("does not follow" in r.getMessage() for r in caplog.records)
+        assert off == expect_off
+        found = [e for e in nav.events if e.kind == "heading"]
+        assert (len(found) == 0) if expect_off else (len(found) == 1 and "+5.0°" in found[0].what)
+
+
+def lc_heading(angle: float) -> np.ndarray:
+    from agisim_replay.core.resets import heading_rotation
+
+    return heading_rotation(angle)

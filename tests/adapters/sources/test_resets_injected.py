@@ -202,3 +202,22 @@ def test_dataflash_events_without_markers(tmp_path: Path, name: str, t_e: float,
     words, size = WORDS[event]
     check(_bin_clean[name], out, t_e, words, size, caplog, monkeypatch,
           noise_dt_s=noise_dt if event == "yaw" else None)
+
+
+def test_the_events_reach_the_mcap_metadata(tmp_path: Path) -> None:
+    import json
+
+    from mcap.reader import make_reader
+
+    from agisim_replay.pipeline import RunConfig, run
+
+    out_log = tmp_path / "height.tlog"
+    inject_tlog(SAMPLE_TLOG, out_log, TLOG_T_BOOT, height_m=500.0)
+    target = tmp_path / "sim.mcap"
+    run(RunConfig(source=str(out_log), outputs=[str(target)], imu_rate_hz=50.0, start_s=90.0, duration_s=20.0,
+                  quiet=True))
+    with target.open("rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    source = json.loads(meta["agisim-replay"]["source"])
+    events = [e for e in source["events"] if e["kind"] == "height"]
+    assert len(events) == 1 and "+500.0 m" in events[0]["what"] and "GLOBAL_POSITION_INT" in events[0]["how"]
