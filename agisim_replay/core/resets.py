@@ -65,15 +65,21 @@ class StepLimits:
     motion_frac: float = 0.25
     window_s: float = 1.0
     persist_s: float = 0.5
+    #: step / (the gyro's rate change across the interval x its length): where the rate
+    #: changes within an interval, integrating the gyro's samples misses up to half that
+    #: (a step of rate anywhere inside); 1.0 is twice the worst case (attitude only)
+    rate_change_frac: float = 1.0
 
 
 #: Heading steps: 0.5 deg. The floor is the smallest heading jump worth removing: 0.5 deg in a
-#: 0.1 s interval reads as a 0.09 rad/s yaw-rate spike. 8 robust SD and a quarter of the
-#: interval's own rotation: on the shared logs the yaw residual outside crashes and resets stays
-#: below both (largest 1.1 deg at 4.9 deg of rotation, real copter at touchdown; 0.7 deg at
-#: 6.9 deg, 25 Hz attitude of a SITL plane at 175 deg/s), while the resets found stand at
-#: 19-700 SD with under 1 deg of rotation (ArduCopter's EKF2 in-flight yaw alignment: 1.0 deg
-#: at 0.2 deg; PX4's in-flight yaw reset: 21.9 deg at 0.9 deg).
+#: 0.1 s interval reads as a 0.09 rad/s yaw-rate spike. 8 robust SD, a quarter of the
+#: interval's own rotation and its rate change x length: on the shared logs the yaw residual
+#: outside crashes and resets stays below these (largest 1.1 deg at 4.9 deg of rotation, real
+#: copter at touchdown; 0.7 deg at 6.9 deg, 25 Hz attitude of a SITL plane at 175 deg/s; a SITL
+#: rover's steering steps at 10 Hz leave 0.5-0.8 deg, 0.48-0.65 of its rate change x length,
+#: where its SIMSTATE turns as its attitude does), while the resets found stand at 19-700 SD with
+#: under 1 deg of rotation and 5-300 x the rate change (ArduCopter's EKF2 in-flight yaw
+#: alignment: 1.0 deg at 0.2 deg; PX4's in-flight yaw reset: 21.9 deg at 0.9 deg).
 HEADING_LIMITS = StepLimits(floor=np.radians(0.5))
 #: Position steps: 2 m. A step of D metres costs ~D (2 pi 0.005 Hz)^2 = 1e-3 D m/s^2 through the
 #: 30 s position pull (DESIGN §4), so 2 m is harmless where left; the largest unexplained
@@ -194,8 +200,10 @@ def heading_steps(
     rxy = np.hypot(r[:, 0], r[:, 1])
     sdxy = np.hypot(sd[:, 0], sd[:, 1])
     motion = np.linalg.norm(dphi, axis=1)
+    w_at = np.column_stack([np.interp(t_s, t_gyro, omega_b[:, j]) for j in range(3)])
+    rate_change = np.linalg.norm(np.diff(w_at, axis=0), axis=1) * dt
     big = np.abs(rz) > np.maximum.reduce([np.full_like(rz, limits.floor), limits.k_sigma * sdz,
-                                          limits.motion_frac * motion])
+                                          limits.motion_frac * motion, limits.rate_change_frac * rate_change])
     vertical = rxy < np.maximum(0.25 * np.abs(rz), limits.k_sigma * sdxy)
     persistent = np.abs(rz + undo[:, 2]) > 0.5 * np.abs(rz)
     ok = valid & big & vertical & persistent

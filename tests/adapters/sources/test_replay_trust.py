@@ -280,3 +280,33 @@ def lc_heading(angle: float) -> np.ndarray:
     from agisim_replay.core.resets import heading_rotation
 
     return heading_rotation(angle)
+
+
+@pytest.mark.shared_logs
+def test_the_simulators_own_state_confirms_every_heading_event_removed() -> None:
+    """An independent check: the ArduRover SITL log carries SIMSTATE, the simulator's state.
+    Every heading jump the replay removed from the EKF's attitude must be one the simulated
+    vehicle did not make (SIMSTATE's heading still across it), and the repaired attitude must
+    not turn there either."""
+    from agisim_replay.core.rotation import dcm_to_euler
+    from agisim_replay.plugins import make_source
+
+    path = shared("usv_gcs_mav.tlog")
+    sim = make_source(str(path), {"truth": "sim"})
+    rep = make_source(str(path), {})
+    t_s, yaw_s = sim.nav.att.t_s, np.unwrap(dcm_to_euler(sim.nav.att.values)[:, 2])
+    events = [e for e in rep.nav.events if e.kind == "heading"]
+    assert events  # the EKF's yaw steps at start-up and when the origin is set
+    t_r, yaw_r = rep.nav.att.t_s, np.unwrap(dcm_to_euler(rep.nav.att.values)[:, 2])
+    for e in events:
+        a, b = e.t_s - 0.3, (e.t_end_s or e.t_s) + 0.05
+        turned = np.degrees(np.interp(b, t_s, yaw_s) - np.interp(a, t_s, yaw_s))
+        # SIMSTATE's heading is a float32 in rad: 1e-3° is its resolution here
+        assert abs(turned) < 0.05, (e.line(), turned)
+        # and the repaired attitude does not turn there either: from the sample before the
+        # event to its last step (the early telemetry is at 1 Hz: whole samples, no interpolation)
+        i0 = int(np.searchsorted(t_r, e.t_s)) - 1
+        i1 = int(np.searchsorted(t_r, e.t_end_s or e.t_s))
+        assert abs(np.degrees(yaw_r[i1] - yaw_r[i0])) < 0.05, e.line()
+    sim.close()
+    rep.close()
