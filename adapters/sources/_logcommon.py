@@ -290,7 +290,7 @@ class NavEvent:
     t_end_s: float | None = None  # several detected steps in a row: the last one
 
     def line(self) -> str:
-        at = f"t = {self.t_s:.2f} s" if self.t_end_s is None else f"t = {self.t_s:.2f}-{self.t_end_s:.2f} s"
+        at = f"t = {self.t_s:.2f} s" if self.t_end_s is None else f"t = {self.t_s:.2f} to {self.t_end_s:.2f} s"
         return f"{at}: {self.what} removed ({self.how})"
 
     def record(self) -> dict[str, Any]:
@@ -713,7 +713,7 @@ class Implausible:
     why: str
 
     def line(self) -> str:
-        span = f"t = {self.t0_s:.2f} s" if self.t1_s == self.t0_s else f"t = {self.t0_s:.2f}-{self.t1_s:.2f} s"
+        span = f"t = {self.t0_s:.2f} s" if self.t1_s == self.t0_s else f"t = {self.t0_s:.2f} to {self.t1_s:.2f} s"
         return f"{span}: {self.why}"
 
 

@@ -43,7 +43,7 @@ def test_a_diverged_solution_is_named_and_strict_refuses_it(tmp_path: Path, capl
     assert any("speed up to" in m for m in lines), lines
     assert any("|f| up to" in m for m in lines), lines
     # the stretch named is the blow-up's, not the flight around it
-    spans = [tuple(float(x) for x in m.split("t = ")[1].split(" s:")[0].split("-")) for m in lines if "speed" in m]
+    spans = [tuple(float(x) for x in m.split("t = ")[1].split(" s:")[0].split(" to ")) for m in lines if "speed" in m]
     assert all(14.0 <= a and b <= 18.0 for a, b in spans), spans
     # --strict: one error line, exit 1, no output left behind
     target = tmp_path / "o.csv"

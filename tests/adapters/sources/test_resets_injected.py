@@ -79,7 +79,7 @@ def check(clean: Any, injected: Path, t_e: float, words: str, size: float, caplo
     # "t = 16.00 s: height reset of +500.00 m removed (...)": the event, at its time, its size
     # within what the detector can resolve (a detected delta carries the residual of one
     # interval: 0.14° / 0.14 m local noise on the real copter)
-    pattern = re.compile(r"t = ([0-9.]+)(?:-[0-9.]+)? s: " + re.escape(words) + r" ([+-]?[0-9.]+)")
+    pattern = re.compile(r"t = ([0-9.]+)(?: to [0-9.]+)? s: " + re.escape(words) + r" ([+-]?[0-9.]+)")
     named = [(float(m.group(1)), float(m.group(2))) for m in map(pattern.search, lines) if m]
     named = [(t, x) for t, x in named if abs(t - t_e) < 0.6]
     assert len(named) == 1 and named[0][1] == pytest.approx(size, abs=tol), lines
