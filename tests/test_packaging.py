@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import sysconfig
@@ -40,3 +41,29 @@ def test_wheel_installs_adapters_and_schemas_in_a_fresh_venv(tmp_path: Path) -> 
     out = subprocess.run([str(py), "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert str(venv) in out.stdout.splitlines()[0]  # imported from the wheel, not the work tree
+
+    # compiled kernels are cached in the user cache folder, never inside the installed package
+    # (a __pycache__ left in site-packages outlives pip uninstall and shadows the next install)
+    cache = tmp_path / "kernel-cache"
+    env = {**os.environ, "AGISIM_REPLAY_CACHE_DIR": str(cache)}
+    run_kernel = ("import numpy as np; from agisim_replay.core.jit import sincos, cache_dir;"
+                  "s, c = sincos(np.linspace(0, 1, 5)); assert abs(s[-1] - np.sin(1.0)) < 1e-15; print(cache_dir())")
+    out = subprocess.run([str(py), "-c", run_kernel], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()).parent == cache
+    pkg = Path(site, "agisim_replay")
+    assert not [p for p in pkg.rglob("*") if p.suffix in (".nbi", ".nbc")], "numba cache written into site-packages"
+    assert list(cache.rglob("*.nbi")) and list(cache.rglob("*.nbc"))
+
+
+def test_kernel_cache_folder_is_keyed_by_versions_and_overridable(tmp_path: Path, monkeypatch) -> None:
+    import numba
+
+    import agisim_replay
+    from agisim_replay.core import jit
+
+    monkeypatch.setenv(jit.CACHE_ENV, str(tmp_path))
+    assert jit.cache_dir() == tmp_path / f"{agisim_replay.__version__}-numba-{numba.__version__}"
+    monkeypatch.delenv(jit.CACHE_ENV)
+    default = jit.cache_dir()
+    assert ROOT not in default.parents and Path(agisim_replay.__file__).parent not in default.parents

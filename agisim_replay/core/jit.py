@@ -4,26 +4,75 @@ The core's stage functions take and return whole chunks of numpy arrays; where n
 need dozens of temporaries per row (stacks of 3×3 matrices), the stage's body is a loop over
 rows compiled here. Flags: IEEE arithmetic (no fastmath: results match the per-sample
 reference to rounding), numpy's error model (NaN/inf propagate, no exceptions), compiled
-code cached on disk next to the module, and the GIL released (the pacing prefetch thread
+code cached on disk (:func:`cache_dir`), and the GIL released (the pacing prefetch thread
 computes while the sinks emit).
+
+The on-disk cache lives in a per-user cache folder, never inside the installed package: a
+cache folder left in site-packages outlives ``pip uninstall`` and then shadows the next
+(editable) install as an empty namespace package. The folder is keyed by this package's
+version and numba's (``<user cache>/agisim-replay/<version>-numba-<version>/``), and inside it
+by the source folder's path (numba's own scheme), so two installs never overwrite each other's
+kernels. ``AGISIM_REPLAY_CACHE_DIR`` replaces the user cache folder.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numba
 import numpy as np
+from numba.core.caching import FunctionCache, _CacheLocator, _SourceFileBackedLocatorMixin
+from numba.core.caching import CompileResultCacheImpl
+
+from .. import __version__
+
+#: environment variable that replaces the per-user cache folder of the compiled kernels
+CACHE_ENV = "AGISIM_REPLAY_CACHE_DIR"
+
+
+def cache_dir() -> Path:
+    """Folder of this version's compiled kernels: ``$AGISIM_REPLAY_CACHE_DIR`` or the user cache
+    folder (platformdirs: ``~/.cache/agisim-replay`` on Linux), then ``<version>-numba-<version>``."""
+    root = os.environ.get(CACHE_ENV)
+    if not root:
+        import platformdirs
+
+        root = platformdirs.user_cache_dir("agisim-replay", appauthor=False)
+    return Path(root).expanduser() / f"{__version__}-numba-{numba.__version__}"
+
+
+class _UserCacheLocator(_SourceFileBackedLocatorMixin, _CacheLocator):  # type: ignore[misc]
+    """numba cache locator: :func:`cache_dir` / <source folder name>_<sha1 of its path>."""
+
+    def __init__(self, py_func: Any, py_file: str) -> None:
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        self._cache_path = str(cache_dir() / self.get_suitable_cache_subpath(py_file))
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+
+class _UserCacheImpl(CompileResultCacheImpl):  # type: ignore[misc]
+    _locator_classes = [_UserCacheLocator]
+
+
+class _UserFunctionCache(FunctionCache):  # type: ignore[misc]
+    _impl_class = _UserCacheImpl
 
 
 def kernel(fn: Callable[..., Any]) -> Any:
     """Compile ``fn`` (loops over rows, scalar locals) with the project's flags. Kernels are
     private to their stage module; the typed public function around each one checks shapes."""
+    disp = numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
     try:
-        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(fn)
-    except RuntimeError:  # no writable cache location (read-only install, no home): compile per process
-        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
+        disp._cache = _UserFunctionCache(fn)  # numba's own enable_caching(), with our locator
+    except RuntimeError:  # no writable cache folder (read-only home): compile once per process
+        pass
+    return disp
 
 
 @kernel
