@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "compare": "compare",
     "validate": "validate",
     "allan": "allan",
+    "plot": "plot",
 }
 
 

@@ -358,6 +358,62 @@ def make_sinks(config: RunConfig) -> list[ImuSink]:
     return sinks
 
 
+@dataclass
+class RunTally:
+    """What went through the outputs: sample count, stream times, segments (for the summary)."""
+
+    samples: int = 0
+    t_start_s: float | None = None  # start of the first interval
+    t_end_s: float | None = None  # end of the last interval
+    segments: int = 0
+    rate_hz: float = 0.0
+    _last_segment: int = -1
+
+    def add(self, chunk: ImuChunk) -> None:
+        if self.t_start_s is None:
+            self.t_start_s = float(chunk.t_s[0] - chunk.dt_s[0])
+        self.t_end_s = float(chunk.t_s[-1])
+        self.samples += len(chunk)
+        self.rate_hz = 1.0 / float(chunk.dt_s[-1])
+        if chunk.segment != self._last_segment:
+            self.segments += 1
+            self._last_segment = chunk.segment
+
+    def line(self, target: str, what: str, notes: list[str], detail: str | None) -> str:
+        """``TARGET: WHAT, N samples at R Hz, t = a–b s (span); notes; the sink's own detail``."""
+        span = "" if self.t_start_s is None else (
+            f", t = {self.t_start_s:.3f}–{self.t_end_s:.3f} s ({self.t_end_s - self.t_start_s:.1f} s)")
+        seg = f", {self.segments} clean segments" if self.segments > 1 else ""
+        text = f"{target}: {what}, {self.samples:,d} samples at {self.rate_hz:g} Hz{span}{seg}"
+        if notes:
+            text += "; " + "; ".join(notes)
+        return text + (f" [{detail}]" if detail else "")
+
+
+#: how a summary line names an output, by the sink's config section (else the section itself)
+OUTPUT_KINDS = {"csv": "CSV table", "npz": "NumPy arrays", "null": "discarded", "mcap": "MCAP"}
+
+
+def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
+    """(notable events for the summary lines, warnings to print) of a finished run: the source's
+    notes (log resets removed, a JSBSim trim that did not hold, an early stop) and the gimbal
+    profile's own report (``run_warnings()``: travel or rate limits met)."""
+    desc = sim.source.describe()
+    notes = [str(n) for n in desc.get("notes", []) or []]
+    warnings: list[str] = []
+    if desc.get("trim"):
+        notes.append(f"JSBSim trim {desc['trim']}")
+    if desc.get("stop_reason"):
+        notes.append(f"stopped: {desc['stop_reason']}")
+    report = getattr(sim.profile, "run_warnings", None)
+    if callable(report):
+        limits = list(report())
+        warnings += limits
+        if limits:
+            notes.append(f"gimbal limits met on {len(limits)} axis{'es' if len(limits) > 1 else ''} (see warning)")
+    return notes, warnings
+
+
 def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = None) -> dict[str, Any]:
     """Run source -> core -> every sink. Returns a summary dict (samples, messages from sinks).
 
@@ -371,18 +427,21 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
         raise UsageError("no output given (use --out TARGET)")
     sinks = make_sinks(config) if sinks is None else sinks
     sim = Simulation(config)
-    hint = getattr(sim.source, "duration_hint_s", None)
-    if progress is not None and callable(hint):
-        total = hint()
-        if total:
-            start = config.start_s or 0.0
-            progress.total_s = max(min(total - start, config.duration_s or math.inf), 1e-9)
+    if progress is not None:
+        hint = getattr(sim.source, "duration_hint_s", None)
+        total = (hint() if callable(hint) else None) or math.inf
+        total = min(total - (config.start_s or 0.0), config.duration_s or math.inf)
+        progress.total_s = max(total, 1e-9) if math.isfinite(total) else None
+        if hasattr(progress, "start"):
+            progress.start()
     opened: list[ImuSink] = []
     messages: list[str] = []
     status = "failed"
     broken: ImuSink | None = None  # a sink whose write failed (peer closed, link lost)
     pacing_stats: Any = None
     stream: Iterator[ImuChunk] | None = None
+    tally = RunTally()
+    details: dict[int, str | None] = {}
     try:
         stream = sim.chunks()
         if (config.realtime or config.speed is not None) and not all(s.lockstep for s in sinks):
@@ -408,6 +467,7 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
                 except SinkError:
                     broken = s
                     raise
+            tally.add(chunk)
             if progress is not None:
                 progress.update(chunk)
         if not opened:
@@ -432,11 +492,16 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
                 msg = str(err)
             except Exception as err:  # a sink must never hide the original error
                 raise SinkError(f"closing {s.target} failed: {err}") from err
-            if msg:
-                messages.append(msg)
-                if status != "ok":  # the summary is not returned then: say it now
-                    log.warning("%s", msg)
+            details[id(s)] = msg
+            if msg and status != "ok":  # the summary is not returned then: say it now
+                log.warning("%s", msg)
         sim.source.close()
+    notes, warnings = run_notes(sim)
+    for w in warnings:
+        log.warning("%s", w)
+    for s in opened:  # one line per output: what, how many samples, span, notable events
+        what = OUTPUT_KINDS.get(s.section, s.section or type(s).__name__)
+        messages.append(tally.line(s.target, what, notes, details.get(id(s))))
     if pacing_stats is not None and pacing_stats.releases:
         messages.append(pacing_stats.line())
     # the source's provenance after the run (a live source learns its events as it flies)

@@ -1,45 +1,59 @@
-"""A small progress line on a terminal (silent when not a TTY): stream time, samples, rate."""
+"""Progress of a run on a terminal (tqdm, on stderr): stream time done, %, elapsed, ETA, rate.
+
+Shown only when stderr is a terminal. Where the run's length is known (a synthetic motion, a
+JSBSim flight, a log's span, ``--duration``) the bar shows % and the ETA; otherwise it counts
+stream seconds. A finished run ends at its final time (100 % when it ran to the end); every
+end — success, error, Ctrl-C — closes the line first, so a message after it has a line of its
+own.
+"""
 
 from __future__ import annotations
 
-import time
-from typing import IO
+from typing import IO, Any
 
 from .records import ImuChunk
 
 
 class Progress:
-    """Updates one line at most 5 times a second; shown only after the run passes ~1 s."""
+    """A tqdm bar over stream seconds; ``update`` per chunk, ``finish`` once."""
 
     def __init__(self, stream: IO[str], total_s: float | None = None) -> None:
         self.stream = stream
         self.total_s = total_s
-        self.t_wall0 = time.monotonic()
         self.samples = 0
-        self._last = 0.0
-        self._shown = False
+        self._bar: Any = None
         self._t0: float | None = None
+        self._done_s = 0.0
 
     @classmethod
     def for_terminal(cls, stream: IO[str]) -> Progress | None:
         return cls(stream) if hasattr(stream, "isatty") and stream.isatty() else None
 
+    def start(self) -> None:
+        """Show the bar now (before the first chunk: start-up, compilation, a JSBSim trim)."""
+        if self._bar is None:
+            from tqdm import tqdm
+
+            total = round(self.total_s, 1) if self.total_s else None
+            self._bar = tqdm(total=total, unit="s", unit_scale=False, file=self.stream, dynamic_ncols=True,
+                             desc="stream time", mininterval=0.2, leave=True,
+                             bar_format=("{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
+                                         "[{elapsed}<{remaining}, {postfix}]") if total else
+                             "{desc}: {n:.1f} s [{elapsed}, {postfix}]")
+
     def update(self, chunk: ImuChunk) -> None:
+        self.start()
         self.samples += len(chunk)
         if self._t0 is None:
-            self._t0 = float(chunk.t_s[0])
-        now = time.monotonic()
-        if now - self.t_wall0 < 1.0 or now - self._last < 0.2:
-            return
-        self._last = now
-        t = float(chunk.t_s[-1]) - self._t0
-        rate = self.samples / max(now - self.t_wall0, 1e-9)
-        pct = f" {100 * t / self.total_s:5.1f}%" if self.total_s else ""
-        self.stream.write(f"\r  t = {t:9.1f} s{pct}  {self.samples:>11,d} samples  {rate:>10,.0f} samples/s ")
-        self.stream.flush()
-        self._shown = True
+            self._t0 = float(chunk.t_s[0] - chunk.dt_s[0])  # the first interval's start
+        done = float(chunk.t_s[-1]) - self._t0
+        self._bar.set_postfix_str(f"{self.samples:,d} samples", refresh=False)
+        self._bar.update(round(done - self._done_s, 6))
+        self._done_s = done
 
     def finish(self) -> None:
-        if self._shown:
-            self.stream.write("\n")
-            self.stream.flush()
+        """Close the line (the bar stays at the time the run reached)."""
+        if self._bar is not None:
+            self._bar.refresh()
+            self._bar.close()
+            self._bar = None

@@ -789,6 +789,11 @@ class LogSource(TruthSource):
         """Stretches where the log's own estimator flags its solution bad (none by default)."""
         return []
 
+    def duration_hint_s(self) -> float:
+        """Span of the logged attitude (s): the run's length for the progress bar."""
+        t = self.nav.att.t_s
+        return float(t[-1] - t[0]) if len(t) > 1 else 0.0
+
     def describe(self) -> dict[str, Any]:
         return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
                 "truth": self.opts.truth, "notes": list(self.nav.notes),

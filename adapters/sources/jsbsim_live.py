@@ -593,6 +593,10 @@ class JsbsimSource(TruthSource):
         self.t0_ns = int(round(float(t0) * 1e9))  # type: ignore[arg-type]
         self._started = False
 
+    def duration_hint_s(self) -> float:
+        """Seconds the flight is set to last (it may end earlier: a script's end, a crash)."""
+        return float(self.flight.duration_s)
+
     @property
     def events(self) -> dict[str, float]:
         """Scenario instants reached so far (name -> s from the start)."""

@@ -4,7 +4,7 @@
 (degrees at this edge): ``lat`` (32), ``lon`` (52), ``h`` (m, 1500), ``speed`` (m/s),
 ``heading`` (deg, 0), ``climb`` (m/s), ``turn_rate`` (deg/s), ``bank`` (deg; a turn defaults
 to the coordinated bank atan(V·ω/g)), ``roll``/``pitch`` (deg, static attitude),
-``duration`` (s, 600), ``epoch_ns`` (stream epoch, 0).
+``duration`` (s, 60), ``epoch_ns`` (stream epoch, 0).
 
 The path is laid in a local north/east/down offset from the start, mapped to latitude and
 longitude with the start point's radii (so the motion is exactly analytic; the speed is the
@@ -32,7 +32,7 @@ MOTIONS: dict[str, dict[str, float]] = {
     "straight": {"speed": 60.0, "climb": 0.0, "turn_rate": 0.0},
     "turn": {"speed": 60.0, "climb": 1.0, "turn_rate": 3.0},
 }
-COMMON = {"lat": 32.0, "lon": 52.0, "h": 1500.0, "heading": 0.0, "duration": 600.0,
+COMMON = {"lat": 32.0, "lon": 52.0, "h": 1500.0, "heading": 0.0, "duration": 60.0,
           "roll": 0.0, "pitch": 0.0, "bank": math.nan, "epoch_ns": 0.0}
 
 

@@ -1,8 +1,10 @@
-"""Describe an MCAP file: topics, schemas, message counts, rates, time span and metadata.
+"""Describe an output: MCAP topics, schemas, counts, rates, span, metadata; CSV/NPZ columns.
 
-``agisim-replay info FILE.mcap`` prints a human-readable summary; ``--json`` prints the same
-as one JSON document. A file without a summary section (an unfinished ``*.partial``) is
-scanned record by record instead, and the report says so.
+``agisim-replay info sim.mcap`` (or ``run.csv``, ``run.npz``) prints a human-readable summary;
+``--json`` prints the same as one JSON document. An MCAP file without a summary section (an
+unfinished ``*.partial``) is scanned record by record instead, and the report says so. For a
+CSV or NPZ table: rows, rate, time span, segments, the column groups it holds and the ranges
+of the signals, gimbal angles and errors.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ _EPOCH_MIN_NS = 100_000_000 * 1_000_000_000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", metavar="FILE.mcap", help="MCAP file to describe")
+    parser.add_argument("file", metavar="FILE", help="output to describe: .mcap, .csv or .npz")
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
     parser.add_argument(
         "--full",
@@ -90,8 +92,67 @@ def _topic_row(ch: Any, schema: Any, n: int, span_s: float) -> dict[str, Any]:
         "rate_hz": (n - 1) / span_s if span_s > 0 and n > 1 else None,
     }
 
+def describe_table(path: str) -> dict[str, Any]:
+    """What ``info`` reports about a CSV or NPZ output, as plain data (JSON-able)."""
+    import numpy as np
+
+    from .run_output import load_run
+
+    run = load_run(path)
+    cols = run.columns
+    t = run.t_s
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else float("nan")
+    groups = {"signals": ["f_x", "w_x", "dv_x", "dth_x"], "truth": ["true_f_x", "imu_lat_rad", "plat_lat_rad"],
+              "gimbal": ["pan_rad"], "gimbal command": ["gimbal_cmd_rad_pan"], "pointing error": ["pointing_error_rad"],
+              "attitude error": ["attitude_error_rad_x"], "virtual GNSS": ["gnss_valid"]}
+    have = [g for g, names in groups.items() if all(n in cols for n in names)]
+
+    def rng(x: Any) -> list[float] | None:
+        x = np.asarray(x, dtype=float)
+        x = x[np.isfinite(x)]
+        return [float(x.min()), float(x.max())] if x.size else None
+
+    out: dict[str, Any] = {
+        "file": path, "size_bytes": os.path.getsize(path), "format": run.kind, "rows": int(len(t)),
+        "columns": len([k for k in cols if k not in ("t0_ns",)]), "column_groups": have,
+        "start_s": round(float(t[0] - dt), 9) + 0.0 if len(t) else None, "end_s": float(t[-1]) if len(t) else None,
+        "rate_hz": 1.0 / dt if dt > 0 else None,
+        "segments": int(len(np.unique(run.segment))) if run.segment is not None and len(run.segment) else 1,
+        "t0_ns": int(cols["t0_ns"]) if "t0_ns" in cols else None,
+        "ranges": {"|f| [m/s²]": rng(np.linalg.norm(run.f, axis=1)), "|ω| [rad/s]": rng(np.linalg.norm(run.w, axis=1)),
+                   "height [m]": rng(cols["plat_h_m"])},
+    }
+    if run.gimbal_rad is not None:
+        for j, ax in enumerate(("pan", "tilt", "roll")):
+            out["ranges"][f"gimbal {ax} [deg]"] = rng(np.degrees(run.gimbal_rad[:, j]))
+    if run.pointing_error_rad is not None:
+        pe = np.asarray(run.pointing_error_rad, float)
+        out["pointing_error_rad"] = {"rms": float(np.sqrt(np.nanmean(pe**2))), "max": float(np.nanmax(pe))}
+    return out
+
+
+def render_table(d: dict[str, Any]) -> str:
+    """Human-readable text of ``describe_table``'s result."""
+    lines = [f"file:      {d['file']} ({d['size_bytes'] / 1e6:.2f} MB, {d['format'].upper()})"]
+    if d["rows"]:
+        lines.append(f"rows:      {d['rows']} at {d['rate_hz']:.6g} Hz, t = {d['start_s']:.3f}–{d['end_s']:.3f} s "
+                     f"({d['end_s'] - d['start_s']:.3f} s), {d['segments']} segment{'s' if d['segments'] > 1 else ''}")
+    else:
+        lines.append("rows:      0")
+    lines.append(f"columns:   {d['columns']} ({', '.join(d['column_groups'])})")
+    lines.append("ranges:")
+    for name, r in d["ranges"].items():
+        lines.append(f"  {name:18s} " + ("-" if r is None else f"{r[0]:.6g} … {r[1]:.6g}"))
+    if "pointing_error_rad" in d:
+        pe = d["pointing_error_rad"]
+        lines.append(f"pointing error: RMS {pe['rms']:.3g} rad, max {pe['max']:.3g} rad")
+    return "\n".join(lines)
+
+
 def describe(path: str) -> dict[str, Any]:
     """Everything ``info`` reports about ``path``, as plain data (JSON-able)."""
+    if path.lower().endswith((".csv", ".npz")):
+        return describe_table(path)
     try:
         size = os.path.getsize(path)
         f = open(path, "rb")  # noqa: SIM115 - closed below
@@ -206,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         json.dump(d, sys.stdout, indent=2, sort_keys=True)
         sys.stdout.write("\n")
+    elif "topics" not in d:
+        print(render_table(d))
     else:
         print(render(d, full=args.full))
     return 0

@@ -57,6 +57,7 @@ from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, ImuSignals, PlatformState, PoseTruth
 from . import earth
 from .gimbal import exact_chain
+from .gimbal_limits import LimitMonitor
 from .gimbal_profiles import check_options, option_number
 from .imu_errors import ErrorCarry, ImuErrorModel, apply_errors
 from .kinematics import exact_rates, integrate_lobatto, interior_node_times
@@ -279,6 +280,13 @@ class StabilizeProfile(GimbalProfile):
             self.C_hold = euler_to_dcm(np.radians(rpy))
         self.state: LoopState | None = None
         self.stream_t0 = 0.0
+        p = self.params
+        self.limit_monitor = LimitMonitor(p.angle_min, p.angle_max, p.rate_max)
+
+    def run_warnings(self) -> list[str]:
+        """The profile's own report at the end of a run: axes that sat at a travel stop or
+        rate limit, or were commanded beyond their travel (the pipeline prints these)."""
+        return self.limit_monitor.warnings()
 
     def bind(self, geometry: GimbalGeometry) -> None:
         """Use the run's gimbal geometry (the pipeline's hook calls this)."""
@@ -478,6 +486,7 @@ class StabilizeProfile(GimbalProfile):
         # true b_I attitude w.r.t. the platform's NED (the frame the command is resolved in)
         C_true = transpose(earth.C_n_e(plat_pose.lat_rad, plat_pose.lon_rad)) @ C_e
         extra = self._extras(imu_pose, C_true, cmd, ang, rate)
+        self.limit_monitor.add(t_end - stream_t0, dt, ang, rate, cmd.theta, extra["pointing_error_rad"])
         return true, imu_pose, plat_pose, ang, meas_all, err_carry, extra
 
     def _extras(self, imu: PoseTruth, C_true: Array, cmd: Command, ang: Array, rate: Array) -> dict[str, Array]:
