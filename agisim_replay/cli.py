@@ -9,13 +9,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import re
 import sys
 import tomllib
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from . import __version__
-from .errors import AgisimError, UsageError
+from .errors import AgisimError, UsageError, did_you_mean
 
 PROG = "agisim-replay"
 #: subcommand name -> module under agisim_replay.commands (add_arguments, run)
@@ -30,9 +32,20 @@ SUBCOMMANDS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that raises UsageError (one line) instead of printing usage and exiting."""
+    """argparse that raises UsageError (one line) instead of printing usage and exiting; option
+    prefixes are not accepted (``--imu-rat`` is an error, not ``--imu-rate``), and a misspelt
+    option gets a "did you mean"."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
+        if message.startswith("unrecognized arguments:"):
+            opts = [t for t in message.split(":", 1)[1].split() if t.startswith("-")]
+            if opts:
+                message += did_you_mean(opts[0].split("=")[0], self._option_string_actions)
         raise UsageError(message)
 
 
@@ -51,9 +64,56 @@ def _value(val: str) -> Any:
         return val
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _subcommand_module(name: str) -> Any:
+    return importlib.import_module(f".commands.{SUBCOMMANDS[name]}", __package__)
+
+
+def help_epilog() -> str:
+    """The part of ``--help`` that teaches: every subcommand, source, output, gimbal profile and
+    IMU preset with a short example, built from the registries (plug-ins included)."""
+    from .core.imu_presets import PRESETS
+    from .plugins import EXAMPLES, listing
+
+    def rows(items: list[tuple[str, str, str]]) -> list[str]:
+        w = max([len(k) for k, _, _ in items] + [8])
+        out = []
+        for key, desc, ex in items:
+            out.append(f"  {key:{w}s}  {desc}")
+            if ex:
+                out.append(f"  {'':{w}s}    e.g. {ex}")
+        return out
+
+    lines = [f"subcommands ({PROG} CMD --help for each):"]
+    subs = []
+    for name in SUBCOMMANDS:
+        try:
+            mod = _subcommand_module(name)
+            doc = (mod.__doc__ or "").strip().splitlines()[0] if mod.__doc__ else ""
+            subs.append((name, doc, getattr(mod, "EXAMPLE", f"{PROG} {name} --help")))
+        except ImportError:
+            subs.append((name, "(not available in this build)", ""))
+    lines += rows(subs)
+    titles = {"source": "sources (SOURCE)", "output": "outputs (--out TARGET, repeatable)",
+              "gimbal": "gimbal profiles (--gimbal PROFILE, --gimbal-opt KEY=VALUE)"}
+    table = listing()
+    for role, title in titles.items():
+        lines += ["", f"{title}:"]
+        lines += rows([(k, d, EXAMPLES.get((role, k), "")) for r, k, d in table if r == role])
+    lines += ["", f"IMU presets (--imu PRESET; {PROG} list imu PRESET prints every parameter):"]
+    lines += rows([(k, p.source.split(" (")[0], "") for k, p in PRESETS.items()])
+    lines += ["", "examples:",
+              f"  {PROG} synthetic:turn --out demo.csv          # 60 s analytic climbing turn, CSV",
+              f"  {PROG} samples/c310_paper.tlog --out sim.mcap # replay the bundled log, open in Foxglove",
+              f"  {PROG} plot demo.csv                          # look at a run",
+              f"  {PROG} list imu tactical                      # a preset's numbers, SI and datasheet units"]
+    return "\n".join(lines)
+
+
+def build_parser(teach: bool = True) -> argparse.ArgumentParser:
+    """The main parser; ``teach=False`` leaves out the epilog (built only when help is asked)."""
     p = _Parser(prog=PROG, description="Simulate a gimbal-mounted IMU from a flight log or a live FDM.",
-                epilog="Subcommands: " + ", ".join(SUBCOMMANDS) + f" (see '{PROG} <cmd> --help').")
+                epilog=help_epilog() if teach else f"{PROG} --help lists every subcommand, source, output, "
+                "profile and preset with examples.")
     p.add_argument("source", nargs="?", help="truth source: synthetic:turn, flight.tlog, log.bin, log.ulg, truth.csv, jsbsim:c310-paper")
     p.add_argument("--out", "-o", action="append", dest="outputs", metavar="TARGET",
                    help="output (repeatable): sim.csv, sim.npz, sim.mcap, null:, mavlink+udpout://HOST:PORT, can:virtual:bus0, sitl+ardupilot://127.0.0.1:9002 ...")
@@ -170,7 +230,7 @@ def _run_main(argv: Sequence[str]) -> int:
     from .pipeline import run
     from .progress import Progress
 
-    args = build_parser().parse_args(list(argv))
+    args = build_parser(teach=bool({"-h", "--help"} & set(argv))).parse_args(list(argv))
     cfg = config_from_args(args)
     progress = None if cfg.quiet else Progress.for_terminal(sys.stderr)
     try:
@@ -186,12 +246,12 @@ def _run_main(argv: Sequence[str]) -> int:
 
 def _run_subcommand(name: str, argv: Sequence[str]) -> int:
     try:
-        mod = importlib.import_module(f".commands.{SUBCOMMANDS[name]}", __package__)
+        mod = _subcommand_module(name)
     except ModuleNotFoundError as err:
         if err.name and err.name.endswith(SUBCOMMANDS[name]):
             raise UsageError(f"subcommand {name!r} is not available in this build") from err
         raise
-    parser = _Parser(prog=f"{PROG} {name}", description=(mod.__doc__ or "").strip().splitlines()[0] if mod.__doc__ else None)
+    parser = _Parser(prog=f"{PROG} {name}", description=(mod.__doc__ or "").strip() or None)
     mod.add_arguments(parser)
     args = parser.parse_args(list(argv))
     return int(mod.run(args) or 0)
@@ -204,6 +264,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if argv and argv[0] in SUBCOMMANDS:
             return _run_subcommand(argv[0], argv[1:])
+        if argv and re.fullmatch(r"[a-z][a-z_-]*", argv[0]) and len(argv) > 1 and not os.path.exists(argv[0]):
+            raise UsageError(f"{argv[0]!r} is not a subcommand{did_you_mean(argv[0], SUBCOMMANDS)} (subcommands: "
+                             f"{', '.join(SUBCOMMANDS)}); to simulate, start with the source: "
+                             f"{PROG} SOURCE --out TARGET, e.g. {PROG} {argv[1]} --out run.csv")
         return _run_main(argv)
     except AgisimError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)

@@ -29,3 +29,11 @@ class SinkError(AgisimError):
 
 class PluginError(AgisimError):
     """Unknown source/sink/profile name, or an optional dependency is missing."""
+
+
+def did_you_mean(word: str, choices: object) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` to ``word``, or ``""``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)  # type: ignore[attr-defined]
+    return f" (did you mean {close[0]!r}?)" if close else ""

@@ -23,7 +23,7 @@ from .core.gimbal import exact_chain, geo_pose_from_state, paper_chain
 from .core.imu_errors import ImuErrorModel, apply_errors, build_model, initial_carry, white_noise_sd
 from .core.imu_presets import preset
 from .core.kinematics import exact_rates, integrate_lobatto, interior_node_times, paper_kinematics
-from .errors import AgisimError, InputError, SinkError, UsageError
+from .errors import AgisimError, InputError, SinkError, UsageError, did_you_mean
 from .plugins import (
     GimbalProfile,
     ImuSink,
@@ -106,7 +106,8 @@ def make_geometry(opts: dict[str, Any]) -> GimbalGeometry:
     allowed = {f.name for f in dataclasses.fields(GimbalGeometry)}
     unknown = sorted(set(opts) - allowed)
     if unknown:
-        raise UsageError(f"unknown geometry key(s): {', '.join(unknown)} (known: {', '.join(sorted(allowed))})")
+        raise UsageError(f"unknown geometry key(s): {', '.join(unknown)}{did_you_mean(unknown[0], allowed)} "
+                         f"(known: {', '.join(sorted(allowed))})")
     try:
         return GimbalGeometry(**{k: np.asarray(v, dtype=float) for k, v in opts.items()})
     except (ValueError, TypeError) as err:
@@ -137,7 +138,9 @@ def make_gnss(opts: dict[str, Any], seed: int) -> Any:
 
 def make_error_model(name: str, overrides: dict[str, Any], seed: int) -> ImuErrorModel:
     """The IMU error model of preset ``name`` with ``overrides`` and the seed-drawn parts."""
-    return build_model(preset(name).with_overrides(overrides), seed)
+    from .units import to_si
+
+    return build_model(preset(name).with_overrides({k: to_si(k, v) for k, v in overrides.items()}), seed)
 
 
 def _geo_to_ecef(p: Any) -> tuple[Array, Array]:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any
 
-from .errors import PluginError, UsageError
+from .errors import PluginError, UsageError, did_you_mean
 from .records import GimbalAngles, ImuChunk, PlatformState, RunInfo
 
 
@@ -183,6 +183,32 @@ GIMBALS: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: (role, registry key) -> a short example for ``--help`` (a key without one shows none)
+EXAMPLES: dict[tuple[str, str], str] = {
+    ("source", "synthetic:"): "synthetic:turn?duration=60&speed=50 (static, straight, turn; 60 s by default)",
+    ("source", ".csv"): "truth.csv (columns in README 'CSV formats')",
+    ("source", ".tlog"): "samples/c310_paper.tlog",
+    ("source", ".bin"): "00000042.BIN --truth sim (SITL: simulator state)",
+    ("source", ".ulg"): "log.ulg --imu-rate 250",
+    ("source", "jsbsim:"): "jsbsim:c310-paper, jsbsim:c310?h=1000&speed=60&duration=120",
+    ("output", ".csv"): "--out run.csv",
+    ("output", ".npz"): "--out run.npz",
+    ("output", "null:"): "--out null:",
+    ("output", ".mcap"): "--out sim.mcap (--mcap-profile foxglove)",
+    ("output", ".tlog"): "--out imu.tlog",
+    ("output", "mavlink+udpout:"): "--out mavlink+udpout://127.0.0.1:14550 --realtime",
+    ("output", "can:"): "--out can:virtual:bus0",
+    ("output", "sitl+ardupilot:"): "--out sitl+ardupilot://127.0.0.1:9002",
+    ("output", "sitl+px4:"): "--out sitl+px4://127.0.0.1:4560",
+    ("gimbal", "sine"): "--gimbal sine --gimbal-opt pan_amp_deg=45",
+    ("gimbal", "fixed"): "--gimbal fixed:0,-30,0",
+    ("gimbal", "off"): "--gimbal off",
+    ("gimbal", "source"): "samples/c310_paper.tlog --gimbal source",
+    ("gimbal", "point"): "synthetic:turn --gimbal point:32.0,52.04,0",
+    ("gimbal", "stabilize"): "--gimbal stabilize --gimbal-opt bandwidth_hz=5",
+}
+
+
 def _entry_point_table(group: str) -> dict[str, tuple[str, str, str]]:
     out: dict[str, tuple[str, str, str]] = {}
     for ep in entry_points(group=group):
@@ -252,7 +278,7 @@ def make_gimbal_profile(spec: str, options: dict[str, Any]) -> GimbalProfile:
     name, _, arg = spec.partition(":")
     full = {**GIMBALS, **_entry_point_table("agisim_replay.gimbals")}
     if name not in full:
-        raise UsageError(f"unknown gimbal profile {spec!r} (known: {', '.join(sorted(full))})")
+        raise UsageError(f"unknown gimbal profile {spec!r}{did_you_mean(name, full)} (known: {', '.join(sorted(full))})")
     target, extra, _ = full[name]
     cls = _load(target, extra, f"gimbal profile {name}")
     return cls(arg, options)  # type: ignore[no-any-return]

@@ -24,7 +24,7 @@ import numpy as np
 from ...core import earth
 from ...core.jit import kernel, sincos
 from ...core.trajectory import GeodeticTrajectory
-from ...errors import UsageError
+from ...errors import UsageError, did_you_mean
 from ...plugins import Segment, TruthSource
 
 MOTIONS: dict[str, dict[str, float]] = {
@@ -50,11 +50,11 @@ class SyntheticSource(TruthSource):
         super().__init__(spec, options)
         name, query = parse_query(spec)
         if name not in MOTIONS:
-            raise UsageError(f"unknown synthetic motion {name!r} (known: {', '.join(MOTIONS)})")
+            raise UsageError(f"unknown synthetic motion {name!r}{did_you_mean(name, MOTIONS)} (known: {', '.join(MOTIONS)})")
         p = {**COMMON, **MOTIONS[name]}
         for k, v in query.items():
             if k not in p:
-                raise UsageError(f"unknown synthetic parameter {k!r} (known: {', '.join(sorted(p))})")
+                raise UsageError(f"unknown synthetic parameter {k!r}{did_you_mean(k, p)} (known: {', '.join(sorted(p))})")
             try:
                 p[k] = float(v)
             except ValueError as err:

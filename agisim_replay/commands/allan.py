@@ -30,6 +30,9 @@ _LABEL = {"white": "white noise (VRW/ARW)", "bias_instability": "bias instabilit
           "random_walk": "random walk (AcRW/RRW)"}
 
 
+EXAMPLE = 'agisim-replay allan "synthetic:static?duration=3600" --imu tactical'
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("source", help="truth source, normally synthetic:static?duration=3600")
     p.add_argument("--imu", default="paper-table2", help="IMU error preset (default paper-table2)")

@@ -63,6 +63,9 @@ IMPACT_XY = 49.0  #: m/s², 5 g across the body x-y plane: no lifting flight, an
 AIR_RATE = 0.05  #: rad/s, 2 s RMS of the navigation solution's rate above which a vehicle flies
 
 
+EXAMPLE = 'agisim-replay compare flight.bin --plot cmp.png --out aligned.csv'
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", help="flight log: .bin, .tlog or .ulg")
     parser.add_argument("--json", action="store_true", help="print the statistics as JSON")

@@ -24,6 +24,9 @@ MAGIC = b"\x89MCAP0\r\n"
 _EPOCH_MIN_NS = 100_000_000 * 1_000_000_000
 
 
+EXAMPLE = 'agisim-replay info sim.mcap'
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help="output to describe: .mcap, .csv or .npz")
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")

@@ -35,6 +35,9 @@ _UNITS = {"heading_rad": ("heading [mrad]", 1e3), "pos_n_m": ("pos N [m]", 1.0),
           "vel_d_mps": ("vel D [m/s]", 1.0)}
 
 
+EXAMPLE = 'agisim-replay validate jsbsim:c310-paper --report out/validate'
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("source",
                    help="truth source, e.g. jsbsim:c310-paper, synthetic:turn, flight.tlog")

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, UsageError
+from ..errors import InputError, UsageError, did_you_mean
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, PlatformState
 from .jit import kernel, sincos
@@ -27,7 +27,7 @@ def check_options(options: dict[str, Any], allowed: set[str], who: str) -> None:
     """UsageError naming every option of profile ``who`` that is not in ``allowed``."""
     unknown = sorted(set(options) - allowed)
     if unknown:
-        raise UsageError(f"unknown gimbal option(s) for {who}: {', '.join(unknown)} "
+        raise UsageError(f"unknown gimbal option(s) for {who}: {', '.join(unknown)}{did_you_mean(unknown[0], allowed)} "
                          f"(known: {', '.join(sorted(allowed))})")
 
 

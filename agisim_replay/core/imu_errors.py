@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import UsageError, did_you_mean
 from ..records import ImuSignals
 from .jit import kernel
 
@@ -109,7 +109,8 @@ class ImuErrorParams:
         known = {f.name for f in fields(self)} - {"source"}
         unknown = sorted(set(overrides) - known)
         if unknown:
-            raise UsageError(f"unknown IMU option(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+            raise UsageError(f"unknown IMU option(s): {', '.join(unknown)}{did_you_mean(unknown[0], known)} "
+                             f"(known: {', '.join(sorted(known))})")
         return replace(self, **overrides)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from ..errors import UsageError
+from ..errors import UsageError, did_you_mean
 from .imu_errors import ImuErrorParams
 
 G0 = 9.80665
@@ -90,4 +90,4 @@ def preset(name: str) -> ImuErrorParams:
     try:
         return PRESETS[name]
     except KeyError:
-        raise UsageError(f"unknown IMU preset {name!r} (known: {', '.join(PRESETS)})") from None
+        raise UsageError(f"unknown IMU preset {name!r}{did_you_mean(name, PRESETS)} (known: {', '.join(PRESETS)})") from None
