@@ -65,7 +65,7 @@ _QUERY_KEYS = {
 }
 _PAPER_KEYS = {"turn_start", "turn_end", "bank", "roll_s"}
 _COMMON_KEYS = {"duration", "fdm_ratio", "t0", "sensors", "max_g"}
-_TRIM_MODES = {"full": 1, "ground": 2}
+_TRIM_MODES = {"longitudinal": 0, "full": 1, "ground": 2}
 
 # Per-step reads (feet, seconds, radians): the state every knot needs.
 _STATE_PROPS = (
@@ -263,6 +263,8 @@ class JsbsimFlight:
         self.strict = bool(options.get("strict", False))
         self.scenario: Any = None
         self.trim_failed = False
+        self.trim_mode = "none"  # the trim that was used ("full", "longitudinal", "ground", "none")
+        self.trim_note: str | None = None  # why the start is not straight and level, if it is not
         self.stop_reason: str | None = None
         self.k = 0  # index of the current state
 
@@ -326,6 +328,8 @@ class JsbsimFlight:
                                   advance=1.0 if on_ground else 0.0)
             self._run_ic()  # back to the ICs, engines kept running
             self._trim(params, default="ground" if on_ground else "full")
+            if not on_ground and not options.get("_trim_probe") and self.trim_mode != "none":
+                self._check_trim(spec, options)
             if duration is None:
                 duration = 60.0
         fdm.disable_output()
@@ -454,23 +458,67 @@ class JsbsimFlight:
                     fdm.run()
 
     def _trim(self, params: dict[str, str], default: str) -> None:
-        """JSBSim trim; ``trim=auto`` falls back to an untrimmed start (with a warning)."""
+        """JSBSim trim. An airborne full trim that does not converge is retried as a longitudinal
+        trim; ``trim=auto`` then falls back to an untrimmed start (with a warning), an explicit
+        trim is an error."""
         asked = params.get("trim", "auto").lower()
         mode = default if asked == "auto" else asked
         if mode == "none":
             return
         if mode not in _TRIM_MODES:
             raise UsageError(f"jsbsim: trim={asked!r} (use auto, full, ground or none)")
-        try:
-            with _quiet_stdout():
-                self.fdm.do_trim(_TRIM_MODES[mode])
-        except Exception as err:
-            if asked == "auto":
-                log.warning("jsbsim: %s trim of %s did not converge (%s); starting untrimmed",
-                            mode, self.target, err)
-                self.trim_failed = True
+        tries = [mode] + (["longitudinal"] if mode == "full" else [])
+        errors = []
+        for m in tries:
+            try:
+                with _quiet_stdout():
+                    self.fdm.do_trim(_TRIM_MODES[m])
+                self.trim_mode = m
                 return
-            raise SourceError(f"JSBSim {mode} trim failed ({err}); try trim=none") from err
+            except Exception as err:  # jsbsim raises TrimFailureError / RuntimeError
+                errors.append(f"{m}: {err}")
+        why = "; ".join(errors)
+        if asked == "auto":
+            log.warning("jsbsim: no trim of %s converged (%s); starting untrimmed: the aircraft will not fly "
+                        "straight and level", self.target, why)
+            self.trim_failed = True
+            self.trim_note = f"no trim converged ({why}); untrimmed start"
+            return
+        raise SourceError(f"JSBSim {mode} trim of {self.target} failed ({why}); try other h/speed, or trim=none")
+
+    #: a trimmed start holds when, over its first PROBE_S seconds, it climbs or sinks at most
+    #: PROBE_CLIMB_MPS on average and its airspeed changes by at most PROBE_DV_MPS: an aircraft
+    #: in trim stays there for much longer (a phugoid takes ~40 s to build from rounding), one
+    #: whose engine was not at the trim's steady state leaves it within seconds
+    PROBE_S, PROBE_CLIMB_MPS, PROBE_DV_MPS = 10.0, 0.5, 1.0
+
+    def _check_trim(self, spec: str, options: dict[str, Any]) -> None:
+        """Fly the same start for PROBE_S seconds in a second FDM and say whether the trim holds.
+
+        JSBSim's trim can report success with the engines away from their steady state (its
+        propeller/engine steady-state search does not converge for every condition), and the
+        aircraft then leaves level flight at once; the probe catches that before the stream
+        starts. ``trim=auto``: a warning (and the run's summary says so); an explicit trim: error.
+        """
+        probe = JsbsimFlight(spec, {**options, "_trim_probe": True})
+        try:
+            fdm = probe.fdm
+            h0, v0 = fdm["position/h-sl-ft"] * FT, fdm["velocities/vt-fps"] * FT
+            probe.step_rows(int(round(self.PROBE_S * probe.fdm_rate_hz)))
+            climb = (fdm["position/h-sl-ft"] * FT - h0) / self.PROBE_S
+            dv = fdm["velocities/vt-fps"] * FT - v0
+        finally:
+            probe.close()
+        if abs(climb) <= self.PROBE_CLIMB_MPS and abs(dv) <= self.PROBE_DV_MPS:
+            return
+        msg = (f"the {self.trim_mode} trim of {self.target} does not hold: over the first {self.PROBE_S:g} s it "
+               f"{'climbs' if climb > 0 else 'sinks'} {abs(climb):.2f} m/s and its airspeed changes by {dv:+.2f} m/s "
+               "(JSBSim's engine steady state did not converge there)")
+        if self.params.get("trim", "auto").lower() == "auto":
+            log.warning("jsbsim: %s; flying it anyway (another h or speed may trim, e.g. h=1000&speed=60)", msg)
+            self.trim_note = msg
+            return
+        raise SourceError(f"jsbsim: {msg}; try another h or speed, or trim=none")
 
     @staticmethod
     def _script_end(path: Path) -> float:
@@ -620,8 +668,8 @@ class JsbsimSource(TruthSource):
             out["stop_reason"] = f.stop_reason
         if f.scenario is not None:
             out["scenario"] = dict(f.scenario.p)
-        if f.trim_failed:
-            out["trim"] = "failed (untrimmed start)"
+        if f.trim_note:
+            out["trim"] = f.trim_note
         return out
 
     def segments(self) -> Iterator[Segment]:
