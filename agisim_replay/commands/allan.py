@@ -119,9 +119,15 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         from ..validation.report import write_allan_report
 
+        from ..core.imu_presets import preset
+
+        p = preset(args.imu)
+        lines = {sensor: tuple(float(np.max(np.asarray(getattr(p, FIGURES[fig][col]))))
+                               for fig in ("white", "bias_instability", "random_walk"))
+                 for sensor, col in (("accel", 0), ("gyro", 1))}
         write_allan_report(args.report, tau=tau, adev_f=ad_f, adev_w=ad_w, table_headers=headers,
                            table_rows=rows, summary=summary,
-                           title=f"{args.imu} on {args.source}", overwrite=args.overwrite)
+                           title=f"{args.imu} on {args.source}", overwrite=args.overwrite, preset=lines)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

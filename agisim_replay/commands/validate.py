@@ -29,6 +29,13 @@ from ..validation import (
 )
 
 CASES = (("gimbal_off", "OFF"), ("gimbal_on", "ON"))
+#: the flight the paper's Table 4 belongs to: its numbers are shown only beside this source
+PAPER_SOURCE = "jsbsim:c310-paper"
+
+
+def is_paper_flight(source: str) -> bool:
+    """True for the paper's own flight (``jsbsim:c310-paper`` without changed parameters)."""
+    return source.strip() == PAPER_SOURCE
 _UNITS = {"heading_rad": ("heading [mrad]", 1e3), "pos_n_m": ("pos N [m]", 1.0),
           "pos_e_m": ("pos E [m]", 1.0), "pos_d_m": ("pos D [m]", 1.0),
           "vel_n_mps": ("vel N [m/s]", 1.0), "vel_e_mps": ("vel E [m/s]", 1.0),
@@ -134,6 +141,7 @@ def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], 
             if s == seeds[0]:
                 chunks[key], runs[key] = chunk, run
     summary: dict[str, Any] = {}
+    paper = is_paper_flight(args.source)
     for key, _ in CASES:
         arr = np.array([[r[k] for k in RMSE_KEYS] for r in per[key]])
         mean = arr.mean(axis=0)
@@ -142,6 +150,10 @@ def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], 
             "rmse": dict(zip(RMSE_KEYS, map(float, mean), strict=True)),
             "rmse_sd": dict(zip(RMSE_KEYS, map(float, sd), strict=True)),
             "rmse_per_seed": per[key],
+        }
+        if not paper:
+            continue
+        summary[key] |= {
             "paper_rmse": PAPER_TABLE4[key],
             "ratio_to_paper": {k: float(m / PAPER_TABLE4[key][k])
                                for k, m in zip(RMSE_KEYS, mean, strict=True)},
@@ -151,6 +163,7 @@ def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], 
                                                           + 0.5 * (arr[:, i] == PAPER_TABLE4[key][k])))
                                  for i, k in enumerate(RMSE_KEYS)},
         }
+    summary["paper_flight"] = paper
     summary["settings"] = _settings(args, gcfg, fcfg, seeds)
     summary["span_s"] = spans
     summary["events_s"] = events
@@ -170,6 +183,8 @@ def table(summary: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             m, sd = res["rmse"][k] * scale, res["rmse_sd"][k] * scale
             ours.append(f"{m:.3f} ± {sd:.3f}" if n > 1 else f"{m:.3f}")
         rows.append([lab, f"ours ({n} seed{'s' if n > 1 else ''})"] + ours)
+        if "paper_percentile" not in res:  # not the paper's flight: its numbers do not apply
+            continue
         rows.append([lab, "paper"] + [f"{PAPER_TABLE4[key][k] * _UNITS[k][1]:.3f}"
                                       for k in RMSE_KEYS])
         rows.append([lab, "paper's percentile"] + [f"{res['paper_percentile'][k]:.0f} %" for k in RMSE_KEYS])
@@ -188,16 +203,22 @@ def run(args: argparse.Namespace) -> int:
     summary, chunks, runs, events = evaluate(args)
     headers, rows = table(summary)
     if args.report:
+        from ..core.imu_errors import build_model, white_noise_sd
+        from ..core.imu_presets import preset
         from ..validation.report import write_validation_report
 
+        noise = white_noise_sd(build_model(preset(args.imu), args.seed), 1.0 / args.rate)
         write_validation_report(args.report, chunks=chunks, runs=runs, table_headers=headers,
                                 table_rows=rows, summary=summary, events=events,
-                                overwrite=args.overwrite)
+                                overwrite=args.overwrite, noise_sd=noise)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"Table 4 — navigation RMSE on {args.source} (mean ± sd over seeds "
+        what = "Table 4 — navigation RMSE" if summary["paper_flight"] else "navigation RMSE (Table 4 quantities)"
+        print(f"{what} on {args.source} (mean ± sd over seeds "
               f"{summary['settings']['seeds'][0]}..{summary['settings']['seeds'][-1]})")
+        if not summary["paper_flight"]:
+            print(f"(the paper's values belong to its own flight, {PAPER_SOURCE}, and are not shown)")
         print(format_table(headers, rows))
         if args.report:
             print(f"report: {args.report}/index.html", file=sys.stderr)

@@ -102,27 +102,44 @@ def _mark(ax: Any, events: dict[str, float]) -> None:
                     xycoords=("data", "axes fraction"), fontsize=7, ha="center", va="bottom")
 
 
-def plot_imu_signals(path: Path, chunk: Any, title: str, t_max_s: float | None = 30.0) -> None:
-    """Fig. 5–7 style: (a) specific force, (b) angular rate, measured vs true, per axis."""
+def plot_imu_signals(path: Path, chunk: Any, title: str, t_max_s: float | None = 30.0,
+                     noise_sd: tuple[Array, Array] | None = None) -> None:
+    """Fig. 5–7 style: (a) specific force, (b) angular rate, simulated and true per axis (the
+    truth drawn thin underneath, so the simulated lines stay visible), each with its residual
+    (simulated − true) below and, with ``noise_sd`` = (f SD (3,) m/s², ω SD (3,) rad/s) of the
+    white noise per sample, the ±3σ band the residual's white part stays in 99.7 % of the time."""
     plt = _plt()
     t = chunk.t_s
     sel = t <= (t[0] + t_max_s) if t_max_s else np.ones(len(t), dtype=bool)
-    fig, axs = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    fig, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True,
+                            gridspec_kw={"height_ratios": [2, 1.2, 2, 1.2]})
     cols = ("tab:red", "tab:green", "tab:blue")
-    for ax, meas, true, lab, unit in (
-        (axs[0], chunk.meas.f_ibI_bI, chunk.true.f_ibI_bI, "f_ibI_bI", "m/s²"),
-        (axs[1], chunk.meas.omega_ibI_bI, chunk.true.omega_ibI_bI, "ω_ibI_bI", "rad/s"),
-    ):
+    for i, (meas, true, lab, unit) in enumerate((
+        (chunk.meas.f_ibI_bI, chunk.true.f_ibI_bI, "f_ibI_bI", "m/s²"),
+        (chunk.meas.omega_ibI_bI, chunk.true.omega_ibI_bI, "ω_ibI_bI", "rad/s"),
+    )):
+        ax, axr = axs[2 * i], axs[2 * i + 1]
+        res = meas[sel] - true[sel]
         for k, ax_name in enumerate("xyz"):
-            ax.plot(t[sel], meas[sel, k], color=cols[k], lw=0.5, alpha=0.7,
-                    label=f"{ax_name} simulated")
-            ax.plot(t[sel], true[sel, k], color="k", lw=0.8, ls="--",
-                    label="truth" if k == 0 else None)
+            ax.plot(t[sel], true[sel, k], color="k", lw=1.6, alpha=0.35, label="truth" if k == 0 else None, zorder=1)
+            ax.plot(t[sel], meas[sel, k], color=cols[k], lw=0.5, label=f"{ax_name} simulated", zorder=2)
+            axr.plot(t[sel], res[:, k], color=cols[k], lw=0.4, label=ax_name)
+        if noise_sd is not None:
+            sd = float(np.max(noise_sd[i]))
+            if sd > 0:
+                axr.axhspan(-3 * sd, 3 * sd, color="0.8", alpha=0.5, lw=0, label="±3σ white noise", zorder=0)
+        axr.axhline(0.0, color="0.3", lw=0.6)
         ax.set_ylabel(f"{lab} [{unit}]")
-        ax.grid(alpha=0.3)
+        axr.set_ylabel(f"sim − true [{unit}]")
+        mean = np.mean(res, axis=0)
+        axr.set_title("residual, mean x/y/z " + " / ".join(f"{m:.3g}" for m in mean) + f" {unit} (biases, "
+                      "scale factors) plus noise", fontsize=8, loc="left")
+        for a in (ax, axr):
+            a.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=4, loc="upper right")
+        axr.legend(fontsize=7, ncol=4, loc="upper right")
     axs[0].set_title(f"(a) specific force   (b) angular rate — {title}", fontsize=10)
-    axs[1].set_xlabel("t [s]")
+    axs[-1].set_xlabel("t [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -159,17 +176,44 @@ def plot_trajectory(path: Path, lat_rad: Array, lon_rad: Array, h_m: Array, t_s:
     plt.close(fig)
 
 
-def plot_errors(path: Path, errors: Any, title: str, events: dict[str, float]) -> None:
-    """Fig. 8 (c)/(d): heading, position and velocity errors (NED) over time."""
+def filter_sigma_ned(solution: Any, lat_rad: Array, lon_rad: Array, t_s: Array) -> dict[str, Array]:
+    """Filter 1σ of heading (rad), position and velocity (NED, m and m/s) at the GNSS updates,
+    from the covariance diagonal (ECEF error states, Groves' order): each NED σ is the ECEF
+    diagonal rotated (σ_n² = Σ_j C_n_e[i, j]² P_jj; the off-diagonal terms are not stored)."""
+    from .ins_gnss import C_n_e
+
+    tu = np.asarray(solution.t_update_s, dtype=float)
+    i = np.clip(np.searchsorted(t_s, tu), 0, len(t_s) - 1)
+    C_ne = np.swapaxes(C_n_e(lat_rad[i], lon_rad[i]), -1, -2)  # e -> n
+    C2 = C_ne**2
+    P = np.asarray(solution.P_diag, dtype=float)
+    return {"t_s": tu, "heading_rad": np.sqrt(np.einsum("kj,kj->k", C2[:, 2, :], P[:, 0:3])),
+            "vel_n_mps": np.sqrt(np.einsum("kij,kj->ki", C2, P[:, 3:6])),
+            "pos_n_m": np.sqrt(np.einsum("kij,kj->ki", C2, P[:, 6:9]))}
+
+
+def plot_errors(path: Path, errors: Any, title: str, events: dict[str, float],
+                sigma: dict[str, Array] | None = None) -> None:
+    """Fig. 8 (c)/(d): heading, position and velocity errors (NED) over time, with the
+    filter's own ±3σ band (``sigma`` from :func:`filter_sigma_ned`) where it is given."""
     plt = _plt()
     t = errors.t_s
     fig, axs = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
-    axs[0].plot(t, errors.att_n_rad[:, 2] * 1e3, color="k", lw=0.8)
+    axs[0].plot(t, errors.att_n_rad[:, 2] * 1e3, color="k", lw=0.8, label="heading error")
     axs[0].set_ylabel("heading err [mrad]")
-    for ax, data in ((axs[1], errors.pos_n_m), (axs[2], errors.vel_n_mps)):
+    if sigma is not None:
+        s3 = 3e3 * sigma["heading_rad"]
+        axs[0].fill_between(sigma["t_s"], -s3, s3, color="0.75", alpha=0.5, lw=0, step="post",
+                            label="filter ±3σ")
+        axs[0].legend(fontsize=7, loc="upper right")
+    for ax, data, key in ((axs[1], errors.pos_n_m, "pos_n_m"), (axs[2], errors.vel_n_mps, "vel_n_mps")):
         for k, (n, c) in enumerate(zip("NED", ("tab:red", "tab:green", "tab:blue"), strict=True)):
             ax.plot(t, data[:, k], color=c, lw=0.8, label=n)
-        ax.legend(fontsize=7, ncol=3, loc="upper right")
+            if sigma is not None:
+                ax.plot(sigma["t_s"], 3 * sigma[key][:, k], color=c, lw=0.6, ls=":", drawstyle="steps-post",
+                        label=f"±3σ {n}" if k == 0 else None)
+                ax.plot(sigma["t_s"], -3 * sigma[key][:, k], color=c, lw=0.6, ls=":", drawstyle="steps-post")
+        ax.legend(fontsize=7, ncol=4, loc="upper right")
     axs[1].set_ylabel("position err [m]")
     axs[2].set_ylabel("velocity err [m/s]")
     axs[2].set_xlabel("t [s]")
@@ -182,14 +226,32 @@ def plot_errors(path: Path, errors: Any, title: str, events: dict[str, float]) -
     plt.close(fig)
 
 
-def plot_allan(path: Path, tau: Array, adev_f: Array, adev_w: Array, title: str) -> None:
-    """Log-log Allan deviation of the accelerometers (m/s²) and gyros (rad/s), per axis."""
+def plot_allan(path: Path, tau: Array, adev_f: Array, adev_w: Array, title: str,
+               duration_s: float | None = None, preset: dict[str, tuple[float, float, float]] | None = None) -> None:
+    """Log-log Allan deviation of the accelerometers (m/s²) and gyros (rad/s), per axis.
+
+    With ``duration_s``: the 1σ confidence band of each curve, σ(1 ± 1/√(2(T/τ − 1))) (the
+    relative uncertainty the read-off uses). With ``preset`` = {"accel"|"gyro": (white N,
+    bias instability B, random walk K)}: the preset's reference lines N/√τ, 0.664 B and K√(τ/3).
+    """
     plt = _plt()
     fig, axs = plt.subplots(1, 2, figsize=(11, 4.5))
-    for ax, ad, unit, name in ((axs[0], adev_f, "m/s²", "accelerometer"),
-                               (axs[1], adev_w, "rad/s", "gyro")):
+    for ax, ad, unit, name, sensor in ((axs[0], adev_f, "m/s²", "accelerometer", "accel"),
+                                       (axs[1], adev_w, "rad/s", "gyro", "gyro")):
         for k, (n, c) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"), strict=True)):
             ax.loglog(tau, ad[:, k], color=c, lw=1.0, marker=".", ms=3, label=n)
+            if duration_s:
+                rel = 1.0 / np.sqrt(np.maximum(2.0 * (duration_s / tau - 1.0), 1e-12))
+                ax.fill_between(tau, ad[:, k] * np.maximum(1 - rel, 1e-3), ad[:, k] * (1 + rel),
+                                color=c, alpha=0.12, lw=0, label="1σ confidence" if k == 0 else None)
+        if preset is not None and sensor in preset:
+            white, bi, rw = preset[sensor]
+            if white > 0:
+                ax.loglog(tau, white / np.sqrt(tau), color="k", ls="--", lw=0.8, label="preset white N/√τ")
+            if bi > 0:
+                ax.axhline(0.664 * bi, color="k", ls="-.", lw=0.8, label="preset 0.664·B")
+            if rw > 0:
+                ax.loglog(tau, rw * np.sqrt(tau / 3.0), color="k", ls=":", lw=0.8, label="preset K√(τ/3)")
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"Allan deviation [{unit}]")
         ax.set_title(f"{name} — {title}", fontsize=10)
@@ -225,7 +287,7 @@ def _figure(src: str, caption: str) -> str:
 def write_validation_report(
     out_dir: str | os.PathLike[str], *, chunks: dict[str, Any], runs: dict[str, Any],
     table_headers: list[str], table_rows: list[list[str]], summary: dict[str, Any],
-    events: dict[str, float], overwrite: bool = False,
+    events: dict[str, float], overwrite: bool = False, noise_sd: tuple[Array, Array] | None = None,
 ) -> Path:
     """Write the ``validate`` report: plots for the first seed, the Table 4 comparison.
 
@@ -237,12 +299,12 @@ def write_validation_report(
     base = on if on is not None else off
     if on is not None:
         figs.append(("imu_signals_gimbal_on.png",
-                     "Simulated IMU signals against the truth, gimbal ON (cf. paper Fig. 7)",
-                     lambda p: plot_imu_signals(p, on, "gimbal ON")))
+                     "Simulated IMU signals against the truth and their residuals, gimbal ON (cf. paper Fig. 7)",
+                     lambda p: plot_imu_signals(p, on, "gimbal ON", noise_sd=noise_sd)))
     if off is not None:
         figs.append(("imu_signals_gimbal_off.png",
-                     "Simulated IMU signals against the truth, gimbal OFF",
-                     lambda p: plot_imu_signals(p, off, "gimbal OFF")))
+                     "Simulated IMU signals against the truth and their residuals, gimbal OFF",
+                     lambda p: plot_imu_signals(p, off, "gimbal OFF", noise_sd=noise_sd)))
     figs.append(("trajectory.png", "Fig. 8 (a) 3-D trajectory and (b) top view, marked instants",
                  lambda p: plot_trajectory(p, base.platform.lat_rad, base.platform.lon_rad,
                                            base.platform.h_m, base.t_s, events)))
@@ -250,13 +312,18 @@ def write_validation_report(
                              ("gimbal_on", "IMU on the gimbal inner frame (gimbal ON)", "d")):
         if key in runs:
             run = runs[key]
-            figs.append((f"errors_{key}.png", f"Fig. 8 ({letter}) navigation errors, {lab}",
-                         lambda p, r=run, lb=lab, lt=letter: plot_errors(
-                             p, r.errors, f"({lt}) navigation errors — {lb}", events)))
+            ch = chunks.get(key, base)
+            sig = filter_sigma_ned(run.solution, ch.imu.lat_rad, ch.imu.lon_rad, ch.t_s)
+            figs.append((f"errors_{key}.png", f"Fig. 8 ({letter}) navigation errors with the filter's ±3σ, {lab}",
+                         lambda p, r=run, lb=lab, lt=letter, sg=sig: plot_errors(
+                             p, r.errors, f"({lt}) navigation errors — {lb}", events, sg)))
     with report_dir(out_dir, overwrite) as tmp:
         for name, _, fn in figs:
             fn(tmp / name)
-        body = ["<h2>Table 4 — RMSE, ours beside the paper's</h2>",
+        paper = summary.get("paper_flight", True)
+        body = ["<h2>Table 4 — RMSE, ours beside the paper's</h2>" if paper else
+                "<h2>Navigation RMSE (Table 4 quantities; the paper's numbers are for its own flight, "
+                "jsbsim:c310-paper, and are not shown for this source)</h2>",
                 _table_html(table_headers, table_rows),
                 "<h2>Figures</h2>"]
         body += [_figure(name, cap) for name, cap, _ in figs]
@@ -271,11 +338,12 @@ def write_validation_report(
 def write_allan_report(
     out_dir: str | os.PathLike[str], *, tau: Array, adev_f: Array, adev_w: Array,
     table_headers: list[str], table_rows: list[list[str]], summary: dict[str, Any],
-    title: str, overwrite: bool = False,
+    title: str, overwrite: bool = False, preset: dict[str, tuple[float, float, float]] | None = None,
 ) -> Path:
-    """Write the ``allan`` report: the log-log plot and the read-off table."""
+    """Write the ``allan`` report: the log-log plot (confidence bands, the preset's reference
+    lines) and the read-off table."""
     with report_dir(out_dir, overwrite) as tmp:
-        plot_allan(tmp / "allan.png", tau, adev_f, adev_w, title)
+        plot_allan(tmp / "allan.png", tau, adev_f, adev_w, title, summary.get("duration_s"), preset)
         body = ["<h2>Noise figures read off the curves, beside the preset</h2>",
                 _table_html(table_headers, table_rows), "<h2>Allan deviation</h2>",
                 _figure("allan.png", f"Overlapping Allan deviation — {title}"),

@@ -36,10 +36,9 @@ def test_json_and_report(tmp_path, capsys):
         for k in RMSE_KEYS:
             assert rm[k] == pytest.approx(np.mean([r[k] for r in res[case]["rmse_per_seed"]]))
         assert res[case]["rmse_sd"]["pos_n_m"] >= 0
-        # the paper's value ranked among the seeds: % of seeds below it
-        for k in RMSE_KEYS:
-            below = np.mean([r[k] < res[case]["paper_rmse"][k] for r in res[case]["rmse_per_seed"]])
-            assert res[case]["paper_percentile"][k] == pytest.approx(100 * below)
+        # the paper's Table 4 belongs to its own flight: not shown beside a synthetic turn
+        assert not {"paper_rmse", "ratio_to_paper", "paper_percentile"} & set(res[case])
+    assert res["paper_flight"] is False
     assert res["settings"]["seeds"] == [0, 1]
     assert res["settings"]["gnss"]["rate_hz"] == 2.0
     assert res["settings"]["filter"]["pos_meas_sd_m"] == 2.5
@@ -52,7 +51,8 @@ def test_json_and_report(tmp_path, capsys):
     for src in srcs:
         img = mpimg.imread(rep / src)            # exists and decodes as PNG
         assert img.shape[0] > 100 and float(np.std(img[..., :3])) > 0.01
-    assert "Table 4" in page and "paper" in page
+    assert "not shown for this source" in page and "paper's percentile" not in page
+    assert "±3σ" in page and "residuals" in page
     assert json.loads((rep / "summary.json").read_text()) == res
 
 
@@ -62,8 +62,25 @@ def test_text_table_is_deterministic(capsys):
     assert main(["validate", SRC, "--seeds", "1", "--seed", "3"]) == 0
     assert capsys.readouterr().out == first
     lines = first.splitlines()
-    assert lines[0].startswith("Table 4")
-    assert sum(line.startswith(("OFF", "ON")) for line in lines) == 6   # ours, paper, percentile, each
+    assert lines[0].startswith("navigation RMSE (Table 4 quantities)")
+    assert "not shown" in lines[1]
+    assert sum(line.startswith(("OFF", "ON")) for line in lines) == 2   # ours only: not the paper's flight
+
+
+def test_paper_rows_only_for_the_paper_flight():
+    from agisim_replay.commands.validate import is_paper_flight, table
+    from agisim_replay.validation import PAPER_TABLE4
+
+    assert is_paper_flight("jsbsim:c310-paper") and not is_paper_flight("jsbsim:c310-paper?bank=30")
+    res = {k: 1e-3 for k in RMSE_KEYS}
+    base = {"rmse": res, "rmse_sd": res}
+    paper = {**base, "paper_percentile": dict.fromkeys(RMSE_KEYS, 50.0)}
+    for case, n_rows in ((paper, 6), (base, 2)):
+        summary = {"gimbal_on": case, "gimbal_off": case, "settings": {"seeds": [0, 1]}}
+        _, rows = table(summary)
+        assert len(rows) == n_rows
+    _, rows = table({"gimbal_on": paper, "gimbal_off": paper, "settings": {"seeds": [0, 1]}})
+    assert rows[1][1] == "paper" and rows[1][2] == f"{PAPER_TABLE4['gimbal_off']['heading_rad'] * 1e3:.3f}"
 
 
 def test_existing_report_refused(tmp_path, capsys):
