@@ -38,8 +38,8 @@ class Progress:
             self._bar = tqdm(total=total, unit="s", unit_scale=False, file=self.stream, dynamic_ncols=True,
                              desc="stream time", mininterval=0.2, leave=True,
                              bar_format=("{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
-                                         "[{elapsed}<{remaining}, {postfix}]") if total else
-                             "{desc}: {n:.1f} s [{elapsed}, {postfix}]")
+                                         "[{elapsed}<{remaining}{postfix}]") if total else
+                             "{desc}: {n:.1f} s [{elapsed}{postfix}]")
 
     def update(self, chunk: ImuChunk) -> None:
         self.start()

@@ -69,7 +69,9 @@ EXAMPLE = 'agisim-replay compare flight.bin --plot cmp.png --out aligned.csv'
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", help="flight log: .bin, .tlog or .ulg")
     parser.add_argument("--json", action="store_true", help="print the statistics as JSON")
-    parser.add_argument("--plot", metavar="FILE.png", help="write a PNG of both signals per axis")
+    parser.add_argument("--plot", metavar="FILE.png", help="write a PNG of both signals and their residual per axis")
+    parser.add_argument("--out", metavar="FILE.csv", help="write the aligned, filtered series (recorded, simulated, "
+                        "air/ground) as CSV")
     parser.add_argument("--imu", dest="imu_name", metavar="NAME",
                         help="recorded IMU to compare (e.g. IMU[1], IMU2, SCALED_IMU2; default: the first)")
     parser.add_argument("--lowpass", type=float, default=5.0, metavar="HZ",
@@ -296,28 +298,58 @@ def compare_log(path: str, *, imu_name: str | None = None, lowpass_hz: float = 5
     return result, al
 
 
+ALIGNED_COLUMNS = (["t_s"] + [f"gyro_rec_{a}" for a in AXES] + [f"gyro_sim_{a}" for a in AXES]
+                   + [f"accel_rec_{a}" for a in AXES] + [f"accel_sim_{a}" for a in AXES] + ["air", "ground"])
+
+
+def write_aligned(al: Aligned, path: str) -> None:
+    """CSV of the aligned series (:data:`ALIGNED_COLUMNS`: s, rad/s, m/s², 0/1 flags; FRD), written
+    through ``path.partial``; ``air``/``ground`` = 0 on both marks an excluded sample."""
+    table = np.column_stack([al.t_s, al.gyro_rec, al.gyro_sim, al.acc_rec, al.acc_sim,
+                             al.air.astype(float), al.ground.astype(float)])
+    tmp = path + ".partial"
+    try:
+        np.savetxt(tmp, table, delimiter=",", header=",".join(ALIGNED_COLUMNS), comments="", fmt="%.17g")
+        os.replace(tmp, path)
+    except OSError as err:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise SinkError(f"cannot write {path}: {err.strerror or err}") from err
+
+
 def plot(al: Aligned, result: dict[str, Any], path: str) -> None:
-    """PNG with recorded and simulated gyro and accel per axis, air stretches shaded."""
+    """PNG per axis: recorded and simulated gyro and accel, and below each the residual
+    (recorded − simulated) with its air bias as a reference line; air stretches shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(6, 1, figsize=(11, 13), sharex=True)
+    fig, axs = plt.subplots(12, 1, figsize=(11, 22), sharex=True,
+                            gridspec_kw={"height_ratios": [2, 1] * 6})
     pairs = [("gyro", "rad/s", al.gyro_rec, al.gyro_sim), ("accel", "m/s²", al.acc_rec, al.acc_sim)]
     k = 0
     for kind, unit, rec, sim in pairs:
         for j, ax_name in enumerate(AXES):
-            ax = axs[k]
+            ax, axr = axs[k], axs[k + 1]
             ax.plot(al.t_s, rec[:, j], lw=0.8, label="recorded")
             ax.plot(al.t_s, sim[:, j], lw=0.8, label="simulated")
-            ax.fill_between(al.t_s, 0, 1, where=al.air, transform=ax.get_xaxis_transform(),
-                            color="0.85", alpha=0.5, lw=0, label="air")
+            axr.plot(al.t_s, rec[:, j] - sim[:, j], lw=0.6, color="k", label="recorded − simulated")
             st = result[kind]["air"][ax_name]
+            if st["bias"] is not None:
+                axr.axhline(st["bias"], color="tab:red", lw=0.8, ls="--", label=f"air bias {st['bias']:.3g}")
+                axr.axhspan(st["bias"] - 2 * st["rms"], st["bias"] + 2 * st["rms"], color="tab:red", alpha=0.1,
+                            lw=0, label="air bias ± 2 RMS")
+            for a in (ax, axr):
+                a.fill_between(al.t_s, 0, 1, where=al.air, transform=a.get_xaxis_transform(),
+                               color="0.85", alpha=0.5, lw=0, label="air" if a is ax else None)
+                a.grid(alpha=0.3)
             cc = "n/a" if st["corr"] is None else f"{st['corr']:.3f}"
             ax.set_ylabel(f"{kind} {ax_name} [{unit}]")
+            axr.set_ylabel(f"residual [{unit}]", fontsize=8)
             ax.set_title(f"{kind} {ax_name}: air corr {cc}", fontsize=8, loc="left")
-            k += 1
+            axr.legend(loc="upper right", fontsize=6, ncol=3)
+            k += 2
     axs[0].legend(loc="upper right", fontsize=7)
     axs[-1].set_xlabel("t [s]")
     fig.suptitle(f"{result['log']} — {result['imu']} (low-pass {result['lowpass_hz']} Hz)", fontsize=9)
@@ -352,11 +384,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--lowpass must be >= 0, got {args.lowpass}")
     if args.plot and os.path.exists(args.plot):
         raise UsageError(f"{args.plot} exists (remove it first)")
+    if args.out and not args.out.lower().endswith(".csv"):
+        raise UsageError(f"--out needs a .csv file name, got {args.out!r}")
+    if args.out and os.path.exists(args.out):
+        raise UsageError(f"{args.out} exists (remove it first)")
     result, al = compare_log(args.log, imu_name=args.imu_name, lowpass_hz=args.lowpass,
                              rate_hz=args.rate, source_options=opts,
                              air_height_m=args.air_height, air_speed_mps=args.air_speed)
     if args.plot:
         plot(al, result, args.plot)
+    if args.out:
+        write_aligned(al, args.out)
     if args.json:
         print(json.dumps(result, indent=2, allow_nan=False))
         return 0

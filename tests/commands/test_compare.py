@@ -104,3 +104,28 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["compare", str(log), "--plot", str(tmp_path / "x.jpg")]) == 2
     with pytest.raises(UsageError):
         compare_log("synthetic:static")
+
+
+def test_aligned_series_export_reproduces_the_statistics(biased_log: Path, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+
+    from agisim_replay.commands.compare import ALIGNED_COLUMNS
+
+    out_csv = tmp_path / "aligned.csv"
+    assert main(["compare", str(biased_log), "--json", "--out", str(out_csv)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    with open(out_csv) as fh:
+        assert fh.readline().strip().split(",") == ALIGNED_COLUMNS
+    d = np.genfromtxt(out_csv, delimiter=",", names=True)
+    air = d["air"] == 1
+    assert int(air.sum()) == res["samples"]["air"]
+    for kind in ("gyro", "accel"):
+        for ax in "xyz":
+            diff = d[f"{kind}_rec_{ax}"][air] - d[f"{kind}_sim_{ax}"][air]
+            st = res[kind]["air"][ax]
+            assert diff.mean() == pytest.approx(st["bias"], rel=1e-12, abs=1e-15)
+            assert np.sqrt(np.mean((diff - diff.mean()) ** 2)) == pytest.approx(st["rms"], rel=1e-9)
+    # the injected biases come back from the exported series alone
+    assert np.mean(d["gyro_rec_x"][air] - d["gyro_sim_x"][air]) == pytest.approx(GYRO_BIAS[0], abs=2e-3)
+    assert main(["compare", str(biased_log), "--out", str(out_csv)]) == 2  # never overwritten

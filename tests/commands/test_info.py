@@ -80,3 +80,28 @@ def test_bad_input_is_one_line_error(tmp_path, capsys, content):
     assert main(["info", str(path)]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("agisim-replay: error:") and "\n" not in err
+
+
+@pytest.mark.parametrize("suffix", ["csv", "npz"])
+def test_info_reads_csv_and_npz_outputs(tmp_path, capsys, suffix):
+    import json
+
+    import numpy as np
+
+    from agisim_replay.pipeline import RunConfig, run
+
+    out = tmp_path / f"run.{suffix}"
+    run(RunConfig(source="synthetic:turn?duration=5", outputs=[str(out)], imu_rate_hz=100.0,
+                  gimbal="point:32.0,52.04,0", quiet=True))
+    assert main(["info", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["rows"] == 500 and d["rate_hz"] == pytest.approx(100.0)
+    assert d["start_s"] == pytest.approx(0.0, abs=1e-9) and d["end_s"] == pytest.approx(5.0)
+    assert {"signals", "truth", "gimbal", "gimbal command", "pointing error"} <= set(d["column_groups"])
+    # |f| of a 3°/s coordinated turn at 60 m/s: g / cos(bank), bank = atan(V ω / g) (+ gimbal lever arms)
+    bank = np.arctan(60.0 * np.radians(3.0) / 9.80665)
+    lo, hi = d["ranges"]["|f| [m/s²]"]
+    assert lo < 9.79 / np.cos(bank) + 0.5 and hi > 9.79 / np.cos(bank) - 0.5
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "rows:      500 at 100 Hz" in text and "pointing error" in text
