@@ -384,7 +384,7 @@ class RunTally:
 
     def line(self, target: str, what: str, notes: list[str], detail: str | None) -> str:
         """``TARGET: WHAT, N samples at R Hz, t = a–b s (span); notes; the sink's own detail``."""
-        span = "" if self.t_start_s is None else (
+        span = "" if self.t_start_s is None or self.t_end_s is None else (
             f", t = {self.t_start_s:.3f}–{self.t_end_s:.3f} s ({self.t_end_s - self.t_start_s:.1f} s)")
         seg = f", {self.segments} clean segments" if self.segments > 1 else ""
         text = f"{target}: {what}, {self.samples:,d} samples at {self.rate_hz:g} Hz{span}{seg}"

@@ -43,8 +43,9 @@ def test_duration_sets_the_length_and_unknown_length_counts_seconds(tmp_path) ->
 def test_interrupted_run_closes_the_line_before_the_message(monkeypatch) -> None:
     """Ctrl-C in the middle of a run: the CLI closes the bar (finally) and then prints its message,
     which therefore starts a line of its own on the same stream."""
-    import agisim_replay.cli as cli
     from agisim_replay.adapters.sinks.null import NullSink
+
+    import agisim_replay.cli as cli
 
     buf = io.StringIO()
     writes = {"n": 0}

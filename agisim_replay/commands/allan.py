@@ -117,9 +117,8 @@ def run(args: argparse.Namespace) -> int:
     summary, tau, ad_f, ad_w = analyse(args)
     headers, rows = table(summary)
     if args.report:
-        from ..validation.report import write_allan_report
-
         from ..core.imu_presets import preset
+        from ..validation.report import write_allan_report
 
         p = preset(args.imu)
         lines = {sensor: tuple(float(np.max(np.asarray(getattr(p, FIGURES[fig][col]))))

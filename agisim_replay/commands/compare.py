@@ -270,7 +270,9 @@ def pick_imu(source: Any, name: str | None) -> Any:
         raise UsageError(f"compare needs a flight log (.bin, .tlog, .ulg), not {source.spec!r}")
     imus = getter()
     if not imus:
-        raise SourceError(f"{source.spec}: the log has no recorded IMU to compare with")
+        raise SourceError(f"{source.spec}: the log has no recorded IMU to compare with (compare needs the "
+                          "vehicle's own IMU: RAW_IMU/SCALED_IMU*/HIGHRES_IMU in a .tlog, IMU in a .bin, "
+                          "sensor_combined in a .ulg; a telemetry log such as samples/c310_paper.tlog has none)")
     if name is None:
         return imus[0]
     for imu in imus:

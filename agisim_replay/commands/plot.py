@@ -147,7 +147,7 @@ def write_plot(run: RunData, path: str, overwrite: bool = False, max_points: int
                 f"<h1>{html.escape(os.path.basename(run.path))}</h1><pre>{html.escape(text)}</pre>"
                 f"<img alt=\"plot of {html.escape(run.path)}\" style=\"max-width:100%\" "
                 f"src=\"data:image/png;base64,{base64.b64encode(data).decode('ascii')}\">"
-                "</body></html>\n").encode("utf-8")
+                "</body></html>\n").encode()
     tmp = path + ".partial"
     try:
         with open(tmp, "wb") as fh:

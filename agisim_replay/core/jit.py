@@ -24,8 +24,7 @@ from typing import Any
 
 import numba
 import numpy as np
-from numba.core.caching import FunctionCache, _CacheLocator, _SourceFileBackedLocatorMixin
-from numba.core.caching import CompileResultCacheImpl
+from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator, _SourceFileBackedLocatorMixin
 
 from .. import __version__
 
@@ -69,7 +68,7 @@ def kernel(fn: Callable[..., Any]) -> Any:
     private to their stage module; the typed public function around each one checks shapes."""
     disp = numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
     try:
-        disp._cache = _UserFunctionCache(fn)  # numba's own enable_caching(), with our locator
+        disp._cache = _UserFunctionCache(fn)  # type: ignore[attr-defined]  # numba's enable_caching(), our locator
     except RuntimeError:  # no writable cache folder (read-only home): compile once per process
         pass
     return disp
