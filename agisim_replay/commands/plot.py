@@ -92,7 +92,7 @@ def figure(run: RunData, max_points: int = 20000) -> Any:
     if run.pointing_error_rad is not None:
         ax = left[r]
         pe = np.asarray(run.pointing_error_rad, float)
-        ax.semilogy(run.t_s[sel], np.maximum(pe[sel], 1e-12), color="k", lw=0.7)
+        ax.semilogy(run.t_s[sel], np.maximum(pe[sel], 1e-16), color="k", lw=0.7)
         ax.set_ylabel("pointing error [rad]")
         ax.set_title(f"RMS {np.sqrt(np.nanmean(pe**2)):.3g} rad, max {np.nanmax(pe):.3g} rad",
                      fontsize=8, loc="left")
