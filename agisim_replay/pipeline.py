@@ -398,12 +398,16 @@ OUTPUT_KINDS = {"csv": "CSV table", "npz": "NumPy arrays", "null": "discarded", 
 
 
 def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
-    """(notable events for the summary lines, warnings to print) of a finished run: the source's
-    notes (log resets removed, a JSBSim trim that did not hold, an early stop) and the gimbal
-    profile's own report (``run_warnings()``: travel or rate limits met)."""
+    """(notable events for the summary lines, warnings to print) of a finished run: what the
+    source reports (a log's estimator resets removed, a JSBSim trim that did not hold, an early
+    stop) and the gimbal profile's own report (``run_warnings()``: travel or rate limits met)."""
     desc = sim.source.describe()
-    notes = [str(n) for n in desc.get("notes", []) or []]
+    notes: list[str] = []
     warnings: list[str] = []
+    events = desc.get("events")
+    if isinstance(events, list) and events:  # a log's estimator resets, removed from the truth
+        kinds = sorted({str(e.get("kind", "?")) for e in events if isinstance(e, dict)})
+        notes.append(f"{len(events)} estimator reset{'s' if len(events) > 1 else ''} removed ({', '.join(kinds)})")
     if desc.get("trim"):
         notes.append(f"JSBSim trim {desc['trim']}")
     if desc.get("stop_reason"):
