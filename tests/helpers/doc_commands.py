@@ -4,7 +4,7 @@ A doc command is a line of a fenced code block (no language, ``sh``, ``bash``, `
 ``shell``) that starts with ``agisim-replay`` — or has it after ``&&`` — joined with its ``\\``
 continuation lines, tokenised like a POSIX shell (``# comments`` dropped). A line with a
 placeholder word (``SOURCE``, ``TARGET``, ``LOG``) or an optional part (``[--imu PRESET]``) is a
-synopsis, not a command. An HTML comment ``<!-- doc-test: KEY[=VALUE] ... -->`` before a block
+synopsis, not a command; so is one with alternatives (``info|plot``) or an ellipsis. An HTML comment ``<!-- doc-test: KEY[=VALUE] ... -->`` before a block
 applies to its commands: ``exit=N`` (expected exit status, default 0), ``skip=REASON``,
 ``full`` (run as written, not shortened).
 
@@ -54,7 +54,7 @@ SHORTEN: dict[str, list[str]] = {
 }
 
 _BLOCK_LANGS = {"", "sh", "bash", "console", "shell"}
-_SYNOPSIS = re.compile(r"\[.*|.*\]|[A-Z][A-Z_]*(\.[a-zA-Z]+)?|.*\.\.\.")
+_SYNOPSIS = re.compile(r"\[.*|.*\]|[A-Z][A-Z_]*(\.[a-zA-Z]+)?|.*(\.\.\.|…).*|[a-z]+(\|[a-z]+)+")
 _PORT = re.compile(r"127\.0\.0\.1:(\d+)")
 
 
