@@ -13,6 +13,7 @@ figure must come back to the precision it is printed with: half a unit of its la
 from __future__ import annotations
 
 import logging
+import os
 import re
 from pathlib import Path
 
@@ -61,6 +62,9 @@ def test_example_configs_are_quoted_verbatim() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("AGISIM_REPLAY_LONG_DOC_CLAIMS"),
+                    reason="README's Table 4 is 100 seeds: ~2 min on a quiet machine, 18 min on a loaded 2-core "
+                           "one (CI's budget); set AGISIM_REPLAY_LONG_DOC_CLAIMS=1 to reproduce it")
 def test_readme_table4_is_what_validate_computes() -> None:
     pytest.importorskip("jsbsim")
     import argparse

@@ -267,8 +267,10 @@ def test_trim_failure_falls_back_or_errors(caplog: pytest.LogCaptureFixture) -> 
     # the C310's propeller model gives no trimmable thrust at 80 m/s and 1000 m
     with caplog.at_level(logging.WARNING, logger="agisim_replay.jsbsim"):
         src = JsbsimSource("jsbsim:c310?duration=1&speed=80", {"imu_rate_hz": 200.0})
-    assert "did not converge" in caplog.text and "untrimmed" in src.describe()["trim"]
-    with pytest.raises(SourceError, match="full trim failed"):
+    # the full trim is retried as a longitudinal one before the untrimmed fallback
+    assert "no trim of c310 converged (full: " in caplog.text and "; longitudinal: " in caplog.text
+    assert "untrimmed" in src.describe()["trim"]
+    with pytest.raises(SourceError, match="full trim of c310 failed"):
         JsbsimSource("jsbsim:c310?duration=1&speed=80&trim=full", {"imu_rate_hz": 200.0})
 
 
