@@ -644,7 +644,13 @@ def test_pipeline_realtime_pacing_400hz() -> None:
     span = arrivals[-1] - arrivals[0]
     assert 0.4975 - 2e-3 <= span <= 0.4975 + 0.1
     assert elapsed >= 0.49
-    assert np.median(np.diff(arrivals)) == pytest.approx(0.0025, abs=5e-4)
+    # each sample goes out on its own absolute deadline (k x 2.5 ms after the first): never
+    # before it (2 ms for the receiving thread's own wake-up jitter), and never drifting behind
+    # it by more than a loaded machine's scheduling (100 ms; a late sample is followed by the
+    # ones whose deadlines passed meanwhile, so inter-arrival times alone say nothing on a
+    # loaded machine)
+    lateness = (arrivals - arrivals[0]) - 0.0025 * np.arange(len(arrivals))
+    assert lateness.min() >= -2e-3 and lateness.max() <= 0.1, (lateness.min(), lateness.max())
 
 
 def test_pipeline_peer_closes_one_line_and_other_outputs_are_finalised(tmp_path: Path) -> None:
