@@ -404,7 +404,7 @@ def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
     desc = sim.source.describe()
     notes: list[str] = []
     warnings: list[str] = []
-    events = desc.get("events")
+    events = desc.get("nav_events")
     if isinstance(events, list) and events:  # a log's estimator resets, removed from the truth
         kinds = sorted({str(e.get("kind", "?")) for e in events if isinstance(e, dict)})
         notes.append(f"{len(events)} estimator reset{'s' if len(events) > 1 else ''} removed ({', '.join(kinds)})")

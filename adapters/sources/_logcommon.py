@@ -797,7 +797,7 @@ class LogSource(TruthSource):
     def describe(self) -> dict[str, Any]:
         return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
                 "truth": self.opts.truth, "notes": list(self.nav.notes),
-                "events": [e.record() for e in self.nav.events]}
+                "nav_events": [e.record() for e in self.nav.events]}
 
     # -- resets
     def detection_gyro(self) -> tuple[Array, Array] | None:

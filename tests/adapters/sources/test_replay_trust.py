@@ -131,7 +131,7 @@ def test_ulog_truth_sim_reads_the_groundtruth_topics(tmp_path: Path) -> None:
     _with_groundtruth(shared("px4_sitl_quad_takeoff.ulg"), out, yaw_deg=5.0, north_m=3.0)
     nav = make_source(str(out), {})
     sim = make_source(str(out), {"truth": "sim"})
-    assert any("groundtruth" in n for n in sim.nav.notes) and sim.describe()["events"] == []
+    assert any("groundtruth" in n for n in sim.nav.notes) and sim.describe()["nav_events"] == []
     t = sim.nav.att.t_s
     # in the air, after the log's last (recorded, -0.11°) yaw reset at 21.14 s, which the
     # replay of the navigation solution removes from the stretch before it and the simulator's

@@ -219,5 +219,5 @@ def test_the_events_reach_the_mcap_metadata(tmp_path: Path) -> None:
     with target.open("rb") as fh:
         meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
     source = json.loads(meta["agisim-replay"]["source"])
-    events = [e for e in source["events"] if e["kind"] == "height"]
+    events = [e for e in source["nav_events"] if e["kind"] == "height"]
     assert len(events) == 1 and "+500.0 m" in events[0]["what"] and "GLOBAL_POSITION_INT" in events[0]["how"]
