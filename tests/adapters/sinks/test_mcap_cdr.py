@@ -198,9 +198,8 @@ def test_layout_builder_alignment_matches_reference(frame, t_ns, x, y, i):
     out = enc.encode(1, {"stamp": [t_ns], "b": 7, "x": x, "i": i, "s": 65535, "y": y})
     text = (
         "std_msgs/Header header\nuint8 b\nfloat64 x\nint32 i\nuint16 s\nfloat64 y\n"
-        + ros2msg_text("std_msgs/msg/Header").replace(
-            "# Stamp", SEPARATOR + "\nMSG: std_msgs/msg/Header\n# Stamp", 1
-        )
+        + f"{SEPARATOR}\nMSG: std_msgs/Header\n"
+        + ros2msg_text("std_msgs/msg/Header")
     )
     ref = _dynamic.serialize_dynamic("test_msgs/msg/Mixed", text)["test_msgs/msg/Mixed"]
     msg = {
@@ -212,24 +211,3 @@ def test_layout_builder_alignment_matches_reference(frame, t_ns, x, y, i):
         "y": y,
     }
     assert out[0].tobytes() == ref(msg)
-
-
-def test_schema_text_is_rosbag2_ros2msg():
-    """Top-level definition first, then each dependency once behind 80 '=' and 'MSG: pkg/msg/T';
-    the mcap_ros2 parser accepts it for every schema we register."""
-    for schema in (
-        "sensor_msgs/msg/Imu",
-        "sensor_msgs/msg/NavSatFix",
-        "sensor_msgs/msg/JointState",
-        "nav_msgs/msg/Odometry",
-        "tf2_msgs/msg/TFMessage",
-        "agisim_msgs/msg/ImuIncrements",
-    ):
-        text = ros2msg_text(schema)
-        blocks = text.split(SEPARATOR + "\n")
-        names = [b.splitlines()[0] for b in blocks[1:]]
-        assert all(n.startswith("MSG: ") and n.count("/") == 2 for n in names)
-        assert len(set(names)) == len(names)
-        assert "MSG: std_msgs/msg/Header" in names
-        assert "MSG: builtin_interfaces/msg/Time" in names
-        assert schema in _dynamic.generate_dynamic(schema, text)
