@@ -115,7 +115,7 @@ def make_geometry(opts: dict[str, Any]) -> GimbalGeometry:
 
 #: ImuChunk.extra columns of the virtual GNSS (name -> width)
 GNSS_FIELDS = {"gnss_valid": 1, "gnss_t_valid_s": 1, "gnss_lat_rad": 1, "gnss_lon_rad": 1,
-               "gnss_h_m": 1, "gnss_v_n": 3, "gnss_n_sat": 1}
+               "gnss_h_m": 1, "gnss_v_n": 3, "gnss_n_sat": 1, "gnss_pos_var_n": 3}
 
 
 def make_gnss(opts: dict[str, Any], seed: int) -> Any:

@@ -1,13 +1,13 @@
 """MCAP output for ROS 2 (``ros2bag`` / ``ros2 bag play``) and Foxglove.
 
 Target ``PATH.mcap`` with optional query parameters
-(``run.mcap?profile=foxglove&gnss_rate_hz=5``), which override the ``[sink_options.mcap]``
+(``run.mcap?profile=foxglove&fix_rate_hz=5``), which override the ``[sink_options.mcap]``
 options. Options (docs/mcap.md has the topics and frames):
 
 ``profile``            ``ros2`` (default: CDR, ROS types) or ``foxglove`` (JSON, Foxglove schemas)
 ``foxglove_encoding``  ``json`` (default) or ``protobuf`` (foxglove profile)
 ``compression``        ``zstd`` (default), ``lz4`` or ``none``
-``truth_rate_hz``      /imu/truth (default 50)          ``gnss_rate_hz``   /gnss/fix (10)
+``truth_rate_hz``      /imu/truth (default 50)          ``fix_rate_hz``    /platform/fix (10)
 ``odom_rate_hz``       /platform/odom, /imu/odom (50)   ``tf_rate_hz``     /tf (50)
 ``joint_state_rate_hz`` /gimbal/joint_states (50)     -- 0 disables a topic; /imu/data and
                        /imu/increments always carry every IMU sample
@@ -50,7 +50,7 @@ RATE_DEFAULTS = {
     "truth_rate_hz": 50.0,
     "odom_rate_hz": 50.0,
     "tf_rate_hz": 50.0,
-    "gnss_rate_hz": 10.0,
+    "fix_rate_hz": 10.0,
     "joint_state_rate_hz": 50.0,
 }
 #: Samples encoded per block (bounds memory for arbitrarily large chunks).
@@ -103,6 +103,18 @@ def _dumps(obj: Any) -> str:
     """Canonical strict JSON (sorted keys, no spaces, numpy converted, no NaN literals)."""
     plain = json.loads(json.dumps(obj, default=_json_default))
     return json.dumps(_finite(plain), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def portable_config(config: dict[str, Any] | None) -> dict[str, Any]:
+    """The run configuration with every output file reduced to its file name (targets with a
+    scheme, such as ``mavlink+udpout://...``, are kept): where a file was written is not part
+    of what it holds, so two runs of the same input give the same bytes in any directory."""
+    from agisim_replay.plugins import split_scheme
+
+    out = dict(config or {})
+    if isinstance(out.get("outputs"), list):
+        out["outputs"] = [t if split_scheme(str(t)) else os.path.basename(str(t)) for t in out["outputs"]]
+    return out
 
 
 class _Decimator:
@@ -236,12 +248,13 @@ class McapSink(ImuSink):
                 cid = w.add_channel(topic.topic, topic.message_encoding, sid, meta)
                 self._topics.append((topic, cid, _Decimator(rate, info.imu_rate_hz)))
             source = dict(info.source or {})
+            config = portable_config(info.config)
             w.add_metadata(
                 "agisim-replay",
                 {
                     "tool": "agisim-replay",
                     "version": str(info.version),
-                    "config": _dumps(info.config),
+                    "config": _dumps(config),
                     "seed": str(info.seed),
                     "source_name": str(source.get("name", "")),
                     "source_sha256": str(source.get("sha256", "")),
@@ -257,8 +270,8 @@ class McapSink(ImuSink):
                     ),
                     "frames": (
                         "ROS REP-103/105: imu_link FLU; map = ENU fixed at the first platform "
-                        "position; tf map->base_link->gimbal_pan->gimbal_tilt->gimbal_roll->"
-                        "imu_link"
+                        "position, odom = map; tf map->odom->base_link->gimbal_pan->gimbal_tilt->"
+                        "gimbal_roll->imu_link"
                     ),
                 },
             )

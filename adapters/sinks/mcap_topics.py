@@ -10,13 +10,16 @@ Two profiles share the same derived quantities (``Derived``, per block of sample
   ``agisim.GimbalAngles`` (JSON schema from ``schemas/``).
 
 Frames (REP-103/105): IMU vectors in ``imu_link`` FLU; ``/imu/data`` orientation is the IMU
-truth attitude, FLU body relative to the local ENU frame at the IMU; ``/tf`` and odometry use the
-earth-fixed ``map`` (ENU at the first platform position). Truth carries no uncertainty, so its
-covariances are written as zeros (see docs/mcap.md).
+truth attitude, FLU body relative to the local ENU frame at the IMU; ``/tf`` is the tree
+``map -> odom -> base_link -> gimbal_pan -> gimbal_tilt -> gimbal_roll -> imu_link`` with the
+earth-fixed ``map`` (ENU at the first platform position) and ``odom = map`` (truth does not
+drift); odometry is in ``odom``. Truth topics carry zero covariances ("unknown", see
+docs/mcap.md); only the virtual GNSS ``/gnss/fix`` states the covariance of its error model.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -25,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .mcap_cdr import CdrEncoder, CdrLayout
+from .mcap_cdr import ENCAPSULATION_LE, CdrEncoder, CdrLayout
 from .mcap_frames import (
     MapFrame,
     earth_rate_body,
@@ -36,13 +39,17 @@ from .mcap_frames import (
 )
 from .mcap_schemas import json_schema_text, ros2msg_text
 from .mcap_writer import MESSAGE_HEADER_SIZE
+from .urdf import JOINTS, gimbal_urdf
 
 Array = np.ndarray
 IMU_FRAME = "imu_link"
 BASE_FRAME = "base_link"
 MAP_FRAME = "map"
-JOINT_NAMES = ("gimbal_pan_joint", "gimbal_tilt_joint", "gimbal_roll_joint")
-TF_FRAMES = (MAP_FRAME, BASE_FRAME, "gimbal_pan", "gimbal_tilt", "gimbal_roll", IMU_FRAME)
+ODOM_FRAME = "odom"
+JOINT_NAMES = tuple(j[0] for j in JOINTS)
+TF_FRAMES = (MAP_FRAME, ODOM_FRAME, BASE_FRAME, "gimbal_pan", "gimbal_tilt", "gimbal_roll", IMU_FRAME)
+#: NavSatFix / LocationFix position_covariance_type values
+COVARIANCE_TYPE_UNKNOWN, COVARIANCE_TYPE_DIAGONAL_KNOWN = 0, 2
 
 
 class StreamState:
@@ -53,6 +60,7 @@ class StreamState:
         self.map: MapFrame | None = None
         self.last_C_bc_map: Array | None = None
         self.segment: int | None = None
+        self.described = False  # /robot_description written
 
 
 class Derived:
@@ -92,16 +100,26 @@ class Derived:
             "h_m": np.asarray(ex["gnss_h_m"], dtype=float)[rows],
         }
 
-    def gnss_fix(self, sel: Array) -> tuple[Array, Array, Array, Array, int]:
-        """(stamp ns, lat deg, lon deg, h m, covariance type) of /gnss/fix at rows ``sel``:
-        the virtual fixes when the chunk carries them (sel = their rows; stamp = time of
-        validity; covariance unknown), else the IMU truth position (exact: type KNOWN)."""
+    def gnss_fix(self, sel: Array) -> tuple[Array, Array, Array, Array, Array]:
+        """(stamp ns = time of validity, lat deg, lon deg, h m, covariance (n, 9) ENU m²) of the
+        virtual fixes delivered at rows ``sel``: the diagonal of the error model's covariance
+        (``gnss_pos_var_n`` north, east, down -> east, north, up)."""
         v = self.virtual_gnss
-        if v is not None:
-            at = np.searchsorted(v["rows"], sel)
-            return (v["stamp"][at], np.degrees(v["lat_rad"][at]), np.degrees(v["lon_rad"][at]), v["h_m"][at], 0)
-        p = self.c.imu
-        return (self.t_ns[sel], np.degrees(p.lat_rad[sel]), np.degrees(p.lon_rad[sel]), p.h_m[sel], 3)
+        assert v is not None
+        at = np.searchsorted(v["rows"], sel)
+        var_n = np.asarray(self.c.extra["gnss_pos_var_n"], dtype=float)[sel]
+        cov = np.zeros((len(sel), 9))
+        cov[:, 0], cov[:, 4], cov[:, 8] = var_n[:, 1], var_n[:, 0], var_n[:, 2]
+        return v["stamp"][at], np.degrees(v["lat_rad"][at]), np.degrees(v["lon_rad"][at]), v["h_m"][at], cov
+
+    def platform_fix(self, sel: Array) -> tuple[Array, Array, Array, Array]:
+        """(stamp ns, lat deg, lon deg, h m) of the platform (base_link) truth at rows ``sel``."""
+        p = self.c.platform
+        return self.t_ns[sel], np.degrees(p.lat_rad[sel]), np.degrees(p.lon_rad[sel]), p.h_m[sel]
+
+    def extra(self, name: str, sel: Array) -> Array:
+        """An ``ImuChunk.extra`` column at rows ``sel`` as float (e.g. ``gimbal_cmd_rad``)."""
+        return np.asarray(self.c.extra[name], dtype=float)[sel]
 
     @cached_property
     def q_imu_enu(self) -> Array:
@@ -180,9 +198,13 @@ class Derived:
         self.state.last_C_bc_map = self.map.orientation(p.lat_rad[-1:], p.lon_rad[-1:], p.C_b_n[-1:])[0]
 
     def tf(self, sel: Array) -> list[tuple[str, str, Array, Array]]:
-        """The five transforms of the chain at rows ``sel``: (parent, child, t, q xyzw)."""
+        """The six transforms of the tree at rows ``sel``: (parent, child, t, q xyzw);
+        ``map -> odom`` is the identity (a truth platform's odometry does not drift)."""
         pos, C = self.pose("platform", sel)
-        out = [(MAP_FRAME, BASE_FRAME, pos, quat_xyzw(C))]
+        n = len(sel)
+        identity = np.zeros((n, 4))
+        identity[:, 3] = 1.0
+        out = [(MAP_FRAME, ODOM_FRAME, np.zeros((n, 3)), identity), (ODOM_FRAME, BASE_FRAME, pos, quat_xyzw(C))]
         for parent, child, t, R in gimbal_links(self.c.gimbal_rad[sel], self.info.geometry):
             out.append((parent, child, np.asarray(t), quat_xyzw(np.asarray(R))))
         return out
@@ -217,7 +239,34 @@ class Topic:
 
 def _gnss_rows(d: Derived) -> Array | None:
     v = d.virtual_gnss
-    return None if v is None else v["rows"]
+    return np.zeros(0, dtype=np.int64) if v is None else v["rows"]
+
+
+def _first_row_once(d: Derived) -> Array:
+    """Row 0 of the first block of the stream, nothing after (messages published once)."""
+    if d.state.described or len(d.c) == 0:
+        return np.zeros(0, dtype=np.int64)
+    d.state.described = True
+    return np.zeros(1, dtype=np.int64)
+
+
+def gnss_frame(info: Any) -> str:
+    """Frame of the virtual GNSS fixes: the IMU (the receiver measures at b_I) or, with an
+    antenna lever arm on the airframe, base_link (the fix is of the antenna at that lever arm)."""
+    gnss = (getattr(info, "config", None) or {}).get("gnss") or {}
+    return BASE_FRAME if gnss.get("lever_arm_bc_m") is not None else IMU_FRAME
+
+
+def _urdf_text(info: Any) -> str:
+    """The gimbal URDF of the run's geometry (the default geometry when the info has none)."""
+    from agisim_replay.records import GimbalGeometry
+
+    geometry = getattr(info, "geometry", None)
+    return gimbal_urdf(geometry if geometry is not None else GimbalGeometry())
+
+
+def _has(info: Any, name: str) -> bool:
+    return name in (getattr(info, "extra_fields", None) or {})
 
 
 # ====================================================================== ROS 2 (CDR)
@@ -239,10 +288,10 @@ def _increments_layout() -> CdrEncoder:
     return CdrLayout().header("stamp", IMU_FRAME).field("dt", "f8").field("dv", "f8", 3).field("dth", "f8", 3).build()
 
 
-def _navsat_layout() -> CdrEncoder:
+def _navsat_layout(frame: str = IMU_FRAME) -> CdrEncoder:
     return (
         CdrLayout()
-        .header("stamp", IMU_FRAME)
+        .header("stamp", frame)
         .const("i1", 0)
         .const("u2", 1)  # STATUS_FIX, SERVICE_GPS
         .field("lat", "f8")
@@ -257,7 +306,7 @@ def _navsat_layout() -> CdrEncoder:
 def _odom_layout(child: str) -> CdrEncoder:
     return (
         CdrLayout()
-        .header("stamp", MAP_FRAME)
+        .header("stamp", ODOM_FRAME)
         .string(child)
         .field("p", "f8", 3)
         .field("q", "f8", 4)
@@ -277,6 +326,16 @@ def _tf_layout() -> CdrEncoder:
     return lay.build()
 
 
+def _pointing_error_layout() -> CdrEncoder:
+    return CdrLayout().header("stamp", IMU_FRAME).field("angle", "f8").build()
+
+
+def ros_string(text: str) -> bytes:
+    """CDR of a ``std_msgs/msg/String``."""
+    data = text.encode("utf-8") + b"\x00"
+    return ENCAPSULATION_LE + len(data).to_bytes(4, "little") + data
+
+
 def _joint_layout() -> CdrEncoder:
     lay = CdrLayout().header("stamp", "").sequence_length(len(JOINT_NAMES))
     for name in JOINT_NAMES:
@@ -286,14 +345,16 @@ def _joint_layout() -> CdrEncoder:
 
 def ros2_topics(info: Any) -> list[Topic]:
     """Topics of the ``ros2`` profile. Covariances: variances of the white noise (RunInfo) on
-    the diagonal for ``/imu/data``; zeros (exact truth) elsewhere."""
-    imu, inc, nav, tf, js = (
+    the diagonal for ``/imu/data``, the error model's for ``/gnss/fix``; zeros elsewhere."""
+    imu, inc, fix, tf, js, perr = (
         _imu_layout(),
         _increments_layout(),
-        _navsat_layout(),
+        _navsat_layout(BASE_FRAME),
         _tf_layout(),
         _joint_layout(),
+        _pointing_error_layout(),
     )
+    gnss = _navsat_layout(gnss_frame(info))
     odom_b, odom_i = _odom_layout(BASE_FRAME), _odom_layout(IMU_FRAME)
     var_w = np.diag(np.square(np.asarray(info.noise_omega_sd, dtype=float))).reshape(9)
     var_f = np.diag(np.square(np.asarray(info.noise_f_sd, dtype=float))).reshape(9)
@@ -314,13 +375,15 @@ def ros2_topics(info: Any) -> list[Topic]:
         cols = {k: v[sel] for k, v in d.imu_columns("meas").items()}
         return inc.encode(len(sel), cols, H)
 
-    def nav_enc(d: Derived, sel: Array) -> Array:
-        stamp, lat, lon, alt, cov_type = d.gnss_fix(sel)
-        return nav.encode(
-            len(sel),
-            {"stamp": stamp, "lat": lat, "lon": lon, "alt": alt, "cov": zeros9, "cov_type": cov_type},
-            H,
-        )
+    def fix_enc(d: Derived, sel: Array) -> Array:
+        stamp, lat, lon, alt = d.platform_fix(sel)
+        cols = {"stamp": stamp, "lat": lat, "lon": lon, "alt": alt, "cov": zeros9, "cov_type": COVARIANCE_TYPE_UNKNOWN}
+        return fix.encode(len(sel), cols, H)
+
+    def gnss_enc(d: Derived, sel: Array) -> Array:
+        stamp, lat, lon, alt, cov = d.gnss_fix(sel)
+        cols = {"stamp": stamp, "lat": lat, "lon": lon, "alt": alt, "cov": cov, "cov_type": COVARIANCE_TYPE_DIAGONAL_KNOWN}
+        return gnss.encode(len(sel), cols, H)
 
     def odom_enc(which: str) -> Callable[[Derived, Array], Array]:
         lay = odom_b if which == "platform" else odom_i
@@ -345,30 +408,42 @@ def ros2_topics(info: Any) -> list[Topic]:
     def tf_enc(d: Derived, sel: Array) -> Array:
         return tf.encode(len(sel), d.tf_columns(sel), H)
 
-    def js_enc(d: Derived, sel: Array) -> Array:
-        return js.encode(len(sel), {"stamp": d.t_ns[sel], "pos": d.c.gimbal_rad[sel]}, H)
+    def js_enc(column: str | None) -> Callable[[Derived, Array], Array]:
+        def enc(d: Derived, sel: Array) -> Array:
+            pos = d.c.gimbal_rad[sel] if column is None else d.extra(column, sel)
+            return js.encode(len(sel), {"stamp": d.t_ns[sel], "pos": pos}, H)
 
-    def js_cmd_enc(d: Derived, sel: Array) -> Array:
-        cmd = np.asarray(d.c.extra["gimbal_cmd_rad"], dtype=float)
-        return js.encode(len(sel), {"stamp": d.t_ns[sel], "pos": cmd[sel]}, H)
+        return enc
+
+    def perr_enc(d: Derived, sel: Array) -> Array:
+        return perr.encode(len(sel), {"stamp": d.t_ns[sel], "angle": d.extra("pointing_error_rad", sel)}, H)
+
+    urdf = ros_string(_urdf_text(info))
+
+    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
+        return [urdf] * len(sel)
 
     def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
         return Topic(topic, schema, "ros2msg", ros2msg_text(schema), "cdr", rate, enc, True)
 
-    return [
+    topics = [
         t("/imu/data", "sensor_msgs/msg/Imu", None, imu_enc("meas")),
         t("/imu/increments", "agisim_msgs/msg/ImuIncrements", None, inc_enc),
         t("/imu/truth", "sensor_msgs/msg/Imu", "truth_rate_hz", imu_enc("true")),
-        replace(t("/gnss/fix", "sensor_msgs/msg/NavSatFix", "gnss_rate_hz", nav_enc), select=_gnss_rows),
+        t("/platform/fix", "sensor_msgs/msg/NavSatFix", "fix_rate_hz", fix_enc),
         t("/platform/odom", "nav_msgs/msg/Odometry", "odom_rate_hz", odom_enc("platform")),
         t("/imu/odom", "nav_msgs/msg/Odometry", "odom_rate_hz", odom_enc("imu")),
         t("/tf", "tf2_msgs/msg/TFMessage", "tf_rate_hz", tf_enc),
-        t("/gimbal/joint_states", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_enc),
-    ] + (
-        # pointing / stabilising profiles: the commanded angles beside the actual ones
-        [t("/gimbal/command", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_cmd_enc)]
-        if "gimbal_cmd_rad" in getattr(info, "extra_fields", {}) else []
-    )
+        t("/gimbal/joint_states", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_enc(None)),
+        replace(t("/robot_description", "std_msgs/msg/String", None, urdf_enc), fixed=False, select=_first_row_once),
+    ]
+    if _has(info, "gnss_valid"):  # the virtual receiver (--gnss)
+        topics.append(replace(t("/gnss/fix", "sensor_msgs/msg/NavSatFix", None, gnss_enc), select=_gnss_rows))
+    if _has(info, "gimbal_cmd_rad"):  # pointing / stabilising profiles: commanded beside actual angles
+        topics.append(t("/gimbal/command", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_enc("gimbal_cmd_rad")))
+    if _has(info, "pointing_error_rad"):
+        topics.append(t("/gimbal/pointing_error", "agisim_msgs/msg/PointingError", "joint_state_rate_hz", perr_enc))
+    return topics
 
 
 # ====================================================================== Foxglove (JSON)
@@ -406,10 +481,12 @@ def foxglove_topics(info: Any) -> list[Topic]:
         + _V
         + ',"interval":%r}'
     )
-    fix_t = (
-        "{" + _TS + f',"frame_id":"{IMU_FRAME}","latitude":%r,"longitude":%r,"altitude":%r,'
-        '"position_covariance":[0,0,0,0,0,0,0,0,0],"position_covariance_type":%d}'
-    )
+
+    def fix_template(frame: str) -> str:
+        return ("{" + _TS + f',"frame_id":"{frame}","latitude":%r,"longitude":%r,"altitude":%r,'
+                '"position_covariance":[%r,%r,%r,%r,%r,%r,%r,%r,%r],"position_covariance_type":%d}')
+
+    fix_t, gnss_t = fix_template(BASE_FRAME), fix_template(gnss_frame(info))
     pose_t = "{" + _TS + ',"frame_id":"' + MAP_FRAME + '","pose":{"position":' + _V + ',"orientation":' + _Q + "}}"
     tf_parts = []
     for i in range(len(TF_FRAMES) - 1):
@@ -419,6 +496,7 @@ def foxglove_topics(info: Any) -> list[Topic]:
         )
     tf_t = '{"transforms":[' + ",".join(tf_parts) + "]}"
     gim_t = "{" + _TS + ',"pan":%r,"tilt":%r,"roll":%r}'
+    perr_t = "{" + _TS + f',"frame_id":"{IMU_FRAME}","angle":%r}}'
 
     def imu_enc(which: str) -> Callable[[Derived, Array], list[bytes]]:
         def enc(d: Derived, sel: Array) -> list[bytes]:
@@ -428,8 +506,13 @@ def foxglove_topics(info: Any) -> list[Topic]:
         return enc
 
     def fix_enc(d: Derived, sel: Array) -> list[bytes]:
-        stamp, lat, lon, alt, cov_type = d.gnss_fix(sel)
-        return _render(fix_t, stamp, [lat, lon, alt, np.full(len(sel), cov_type)])
+        stamp, lat, lon, alt = d.platform_fix(sel)
+        n = len(sel)
+        return _render(fix_t, stamp, [lat, lon, alt, np.zeros((n, 9)), np.full(n, COVARIANCE_TYPE_UNKNOWN)])
+
+    def gnss_enc(d: Derived, sel: Array) -> list[bytes]:
+        stamp, lat, lon, alt, cov = d.gnss_fix(sel)
+        return _render(gnss_t, stamp, [lat, lon, alt, cov, np.full(len(sel), COVARIANCE_TYPE_DIAGONAL_KNOWN)])
 
     def pose_enc(which: str) -> Callable[[Derived, Array], list[bytes]]:
         def enc(d: Derived, sel: Array) -> list[bytes]:
@@ -453,48 +536,59 @@ def foxglove_topics(info: Any) -> list[Topic]:
             out.append((tf_t % tuple(vals)).encode())
         return out
 
-    def gim_enc(d: Derived, sel: Array) -> list[bytes]:
-        return _render(gim_t, d.t_ns[sel], [d.c.gimbal_rad[sel]])
+    def gim_enc(column: str | None) -> Callable[[Derived, Array], list[bytes]]:
+        def enc(d: Derived, sel: Array) -> list[bytes]:
+            ang = d.c.gimbal_rad[sel] if column is None else d.extra(column, sel)
+            return _render(gim_t, d.t_ns[sel], [ang])
 
-    def t(topic: str, schema: str, file: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
-        return Topic(topic, schema, "jsonschema", json_schema_text(file), "json", rate, enc)
+        return enc
 
-    return [
-        t("/imu/data", "agisim.Imu", "agisim/Imu.json", None, imu_enc("meas")),
-        t("/imu/truth", "agisim.Imu", "agisim/Imu.json", "truth_rate_hz", imu_enc("true")),
-        replace(
-            t(
-                "/gnss/fix",
-                "foxglove.LocationFix",
-                "foxglove/LocationFix.json",
-                "gnss_rate_hz",
-                fix_enc,
-            ),
-            select=_gnss_rows,
-        ),
-        t(
-            "/platform/pose",
-            "foxglove.PoseInFrame",
-            "foxglove/PoseInFrame.json",
-            "odom_rate_hz",
-            pose_enc("platform"),
-        ),
-        t(
-            "/imu/pose",
-            "foxglove.PoseInFrame",
-            "foxglove/PoseInFrame.json",
-            "odom_rate_hz",
-            pose_enc("imu"),
-        ),
-        t("/tf", "foxglove.FrameTransforms", "foxglove/FrameTransforms.json", "tf_rate_hz", tf_enc),
-        t(
-            "/gimbal/angles",
-            "agisim.GimbalAngles",
-            "agisim/GimbalAngles.json",
-            "joint_state_rate_hz",
-            gim_enc,
-        ),
+    def perr_enc(d: Derived, sel: Array) -> list[bytes]:
+        return _render(perr_t, d.t_ns[sel], [d.extra("pointing_error_rad", sel)])
+
+    urdf = json.dumps({"data": _urdf_text(info)}, separators=(",", ":")).encode()
+
+    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
+        return [urdf] * len(sel)
+
+    def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
+        return Topic(topic, schema, "jsonschema", json_schema_text(_SCHEMA_FILES[schema] + ".json"), "json", rate, enc)
+
+    return _foxglove_list(info, t, imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc, perr_enc, urdf_enc)
+
+
+#: schema name -> file under schemas/ (without the .json / .proto suffix)
+_SCHEMA_FILES = {
+    "agisim.Imu": "agisim/Imu",
+    "foxglove.LocationFix": "foxglove/LocationFix",
+    "foxglove.PoseInFrame": "foxglove/PoseInFrame",
+    "foxglove.FrameTransforms": "foxglove/FrameTransforms",
+    "agisim.GimbalAngles": "agisim/GimbalAngles",
+    "agisim.PointingError": "agisim/PointingError",
+    "agisim.RobotDescription": "agisim/RobotDescription",
+}
+
+
+def _foxglove_list(info: Any, t: Callable[..., Topic], imu_enc: Any, fix_enc: Any, gnss_enc: Any, pose_enc: Any,
+                   tf_enc: Any, gim_enc: Any, perr_enc: Any, urdf_enc: Any) -> list[Topic]:
+    """The foxglove profile's topics (one list for both encodings; ``t`` makes a Topic)."""
+    topics = [
+        t("/imu/data", "agisim.Imu", None, imu_enc("meas")),
+        t("/imu/truth", "agisim.Imu", "truth_rate_hz", imu_enc("true")),
+        t("/platform/fix", "foxglove.LocationFix", "fix_rate_hz", fix_enc),
+        t("/platform/pose", "foxglove.PoseInFrame", "odom_rate_hz", pose_enc("platform")),
+        t("/imu/pose", "foxglove.PoseInFrame", "odom_rate_hz", pose_enc("imu")),
+        t("/tf", "foxglove.FrameTransforms", "tf_rate_hz", tf_enc),
+        t("/gimbal/angles", "agisim.GimbalAngles", "joint_state_rate_hz", gim_enc(None)),
+        replace(t("/robot_description", "agisim.RobotDescription", None, urdf_enc), select=_first_row_once),
     ]
+    if _has(info, "gnss_valid"):
+        topics.append(replace(t("/gnss/fix", "foxglove.LocationFix", None, gnss_enc), select=_gnss_rows))
+    if _has(info, "gimbal_cmd_rad"):
+        topics.append(t("/gimbal/command", "agisim.GimbalAngles", "joint_state_rate_hz", gim_enc("gimbal_cmd_rad")))
+    if _has(info, "pointing_error_rad"):
+        topics.append(t("/gimbal/pointing_error", "agisim.PointingError", "joint_state_rate_hz", perr_enc))
+    return topics
 
 
 # ====================================================================== Foxglove (protobuf)
@@ -508,9 +602,12 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
         lay.timestamp(1, "stamp", pat).string(2, IMU_FRAME).quaternion(3, "q")
         lay.vector3(4, "w").vector3(5, "f").vector3(6, "dth").vector3(7, "dv").double(8, "dt")
 
-    def fix_build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
-        lay.double(1, "lat").double(2, "lon").double(3, "alt").packed_doubles(4, "cov", 9)
-        lay.varint(5, "cov_type", 1).timestamp(6, "stamp", pat).string(7, IMU_FRAME)
+    def fix_builder(frame: str) -> Callable[[ProtoLayout, tuple[int, int]], None]:
+        def build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
+            lay.double(1, "lat").double(2, "lon").double(3, "alt").packed_doubles(4, "cov", 9)
+            lay.varint(5, "cov_type", 1).timestamp(6, "stamp", pat).string(7, frame)
+
+        return build
 
     def pose_build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
         pose = ProtoLayout().vector3(1, "p").quaternion(2, "q")
@@ -525,7 +622,14 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
     def gim_build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
         lay.timestamp(1, "stamp", pat).double(2, "g#0").double(3, "g#1").double(4, "g#2")
 
-    imu, fix, pose, tf, gim = (ProtoEncoder(f) for f in (imu_build, fix_build, pose_build, tf_build, gim_build))
+    def perr_build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
+        lay.timestamp(1, "stamp", pat).string(2, IMU_FRAME).double(3, "angle")
+
+    imu, fix, gnss, pose, tf, gim, perr = (
+        ProtoEncoder(f)
+        for f in (imu_build, fix_builder(BASE_FRAME), fix_builder(gnss_frame(info)), pose_build, tf_build, gim_build,
+                  perr_build)
+    )
 
     def imu_enc(which: str) -> Callable[[Derived, Array], Any]:
         def enc(d: Derived, sel: Array) -> Any:
@@ -534,18 +638,15 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
         return enc
 
     def fix_enc(d: Derived, sel: Array) -> Any:
-        stamp, lat, lon, alt, cov_type = d.gnss_fix(sel)
+        stamp, lat, lon, alt = d.platform_fix(sel)
         n = len(sel)
-        return fix.encode(
-            {
-                "stamp": stamp,
-                "lat": lat,
-                "lon": lon,
-                "alt": alt,
-                "cov": np.zeros((n, 9)),
-                "cov_type": np.full(n, cov_type),
-            }
-        )
+        return fix.encode({"stamp": stamp, "lat": lat, "lon": lon, "alt": alt, "cov": np.zeros((n, 9)),
+                           "cov_type": np.full(n, COVARIANCE_TYPE_UNKNOWN)})
+
+    def gnss_enc(d: Derived, sel: Array) -> Any:
+        stamp, lat, lon, alt, cov = d.gnss_fix(sel)
+        return gnss.encode({"stamp": stamp, "lat": lat, "lon": lon, "alt": alt, "cov": cov,
+                            "cov_type": np.full(len(sel), COVARIANCE_TYPE_DIAGONAL_KNOWN)})
 
     def pose_enc(which: str) -> Callable[[Derived, Array], Any]:
         def enc(d: Derived, sel: Array) -> Any:
@@ -557,21 +658,22 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
     def tf_enc(d: Derived, sel: Array) -> Any:
         return tf.encode(d.tf_columns(sel))
 
-    def gim_enc(d: Derived, sel: Array) -> Any:
-        return gim.encode({"stamp": d.t_ns[sel], "g": d.c.gimbal_rad[sel]})
+    def gim_enc(column: str | None) -> Callable[[Derived, Array], Any]:
+        def enc(d: Derived, sel: Array) -> Any:
+            ang = d.c.gimbal_rad[sel] if column is None else d.extra(column, sel)
+            return gim.encode({"stamp": d.t_ns[sel], "g": ang})
 
-    def t(topic: str, schema: str, file: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
-        return Topic(topic, schema, "protobuf", descriptor_set(file), "protobuf", rate, enc)
+        return enc
 
-    return [
-        t("/imu/data", "agisim.Imu", "agisim/Imu.proto", None, imu_enc("meas")),
-        t("/imu/truth", "agisim.Imu", "agisim/Imu.proto", "truth_rate_hz", imu_enc("true")),
-        replace(
-            t("/gnss/fix", "foxglove.LocationFix", "foxglove/LocationFix.proto", "gnss_rate_hz", fix_enc),
-            select=_gnss_rows,
-        ),
-        t("/platform/pose", "foxglove.PoseInFrame", "foxglove/PoseInFrame.proto", "odom_rate_hz", pose_enc("platform")),
-        t("/imu/pose", "foxglove.PoseInFrame", "foxglove/PoseInFrame.proto", "odom_rate_hz", pose_enc("imu")),
-        t("/tf", "foxglove.FrameTransforms", "foxglove/FrameTransforms.proto", "tf_rate_hz", tf_enc),
-        t("/gimbal/angles", "agisim.GimbalAngles", "agisim/GimbalAngles.proto", "joint_state_rate_hz", gim_enc),
-    ]
+    def perr_enc(d: Derived, sel: Array) -> Any:
+        return perr.encode({"stamp": d.t_ns[sel], "angle": d.extra("pointing_error_rad", sel)})
+
+    urdf = bytes(ProtoLayout().string(1, _urdf_text(info)).buf)
+
+    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
+        return [urdf] * len(sel)
+
+    def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
+        return Topic(topic, schema, "protobuf", descriptor_set(_SCHEMA_FILES[schema] + ".proto"), "protobuf", rate, enc)
+
+    return _foxglove_list(info, t, imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc, perr_enc, urdf_enc)

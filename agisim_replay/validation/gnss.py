@@ -98,7 +98,10 @@ class GnssFixes:
 
     k (M,) epoch index (fix nominally at k / rate_hz); idx (M,) IMU sample index of the time of
     validity; t_valid_s, t_avail_s (M,) s; r_e, v_e (M, 3) ECEF m, m/s; lat_rad, lon_rad,
-    h_m (M,); v_n (M, 3) m/s NED; n_sat (M,) satellites used (0 for the white model).
+    h_m (M,); v_n (M, 3) m/s NED; n_sat (M,) satellites used (0 for the white model);
+    pos_var_n (M, 3) m² the variances of the position error along north, east, down that the
+    error model implies at each epoch (the diagonal of its covariance; an error-free receiver
+    gives zeros).
     """
 
     k: Array
@@ -112,6 +115,7 @@ class GnssFixes:
     h_m: Array
     v_n: Array
     n_sat: Array
+    pos_var_n: Array
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -160,8 +164,15 @@ def satellite_positions(t_s: Array, cfg: GnssConfig) -> Array:
 
 
 def _ls_errors(t: Array, k: Array, r_e: Array, lat: Array, lon: Array, cfg: GnssConfig,
-               seed: int) -> tuple[Array, Array, Array]:
-    """Position and velocity fix errors (M, 3) ECEF and satellites used (M,), "ls" model."""
+               seed: int) -> tuple[Array, Array, Array, Array]:
+    """Position and velocity fix errors (M, 3) ECEF, satellites used (M,) and the position
+    error covariance (M, 3, 3) ECEF m², "ls" model.
+
+    The covariance is ``G diag(σ²) Gᵀ`` of the least-squares projection G: each satellite's
+    ranging error is the sum of independent zero-mean terms (signal in space, ionosphere and
+    troposphere scaled by their obliquity factors, code tracking), independent across
+    satellites, so its variance is the sum of theirs. It is the spread over runs (seeds) at one
+    epoch: within one run the biases are constant, so successive errors are correlated."""
     sat = satellite_positions(t, cfg)
     los = sat - r_e[:, None, :]
     u = los / np.linalg.norm(los, axis=-1, keepdims=True)          # receiver -> satellite
@@ -172,8 +183,10 @@ def _ls_errors(t: Array, k: Array, r_e: Array, lat: Array, lon: Array, cfg: Gnss
     cos2 = np.cos(el) ** 2
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(GNSS_KEY,)))
     b = rng.standard_normal((3, cfg.n_sat))
-    bias = (cfg.sis_sd_m * b[0] + cfg.iono_zenith_sd_m * b[1] / np.sqrt(1 - 0.899 * cos2)
-            + cfg.tropo_zenith_sd_m * b[2] / np.sqrt(1 - 0.998 * cos2))
+    iono = 1.0 / np.sqrt(1 - 0.899 * cos2)  # obliquity factors
+    tropo = 1.0 / np.sqrt(1 - 0.998 * cos2)
+    bias = cfg.sis_sd_m * b[0] + cfg.iono_zenith_sd_m * b[1] * iono + cfg.tropo_zenith_sd_m * b[2] * tropo
+    var_r = cfg.sis_sd_m**2 + (cfg.iono_zenith_sd_m * iono) ** 2 + (cfg.tropo_zenith_sd_m * tropo) ** 2 + cfg.code_sd_m**2
     eps_r = bias + cfg.code_sd_m * _normal(seed, 1, k, cfg.n_sat)
     eps_v = cfg.range_rate_sd_mps * _normal(seed, 2, k, cfg.n_sat)
     H = np.concatenate([-u, np.ones(u.shape[:-1] + (1,))], axis=-1)   # d rho / d [r, clock]
@@ -185,7 +198,8 @@ def _ls_errors(t: Array, k: Array, r_e: Array, lat: Array, lon: Array, cfg: Gnss
     G = np.linalg.inv(HtW @ H) @ HtW                                   # (M, 4, n_sat)
     d_r = np.einsum("mis,ms->mi", G, eps_r)[:, :3]
     d_v = np.einsum("mis,ms->mi", G, eps_v)[:, :3]
-    return d_r, d_v, n_vis
+    cov_r = np.einsum("mis,ms,mjs->mij", G[:, :3], var_r, G[:, :3])
+    return d_r, d_v, n_vis, cov_r
 
 
 def virtual_gnss(
@@ -219,19 +233,23 @@ def virtual_gnss(
         dCl = np.gradient(C_b_e @ l_b, t, axis=0) if len(t) > 1 else np.zeros_like(r_e)
         v_e = v_e + dCl
     r_k, v_k = r_e[idx], v_e[idx]
+    C_n = C_ne[idx]
     if cfg.model == "ls":
-        d_r, d_v, n_sat = _ls_errors(t[idx], k, r_k, lat[idx], lon[idx], cfg, seed)
+        d_r, d_v, n_sat, cov_e = _ls_errors(t[idx], k, r_k, lat[idx], lon[idx], cfg, seed)
+        # NED variances: diagonal of C_e_n cov C_n_e (at the true position: the rotation to the
+        # fix's own NED axes differs by < 1e-6 rad for metre-level errors)
+        pos_var_n = np.einsum("mji,mjk,mki->mi", C_n, cov_e, C_n)
     else:
-        C_n = C_ne[idx]
         d_r = np.einsum("kij,kj->ki", C_n, _normal(seed, 3, k, 3) * np.asarray(cfg.pos_sd_m))
         d_v = np.einsum("kij,kj->ki", C_n, _normal(seed, 4, k, 3) * np.asarray(cfg.vel_sd_mps))
         n_sat = np.zeros(len(idx), dtype=int)
+        pos_var_n = np.broadcast_to(np.square(np.asarray(cfg.pos_sd_m)), (len(idx), 3)).copy()
     r_fix, v_fix = r_k + d_r, v_k + d_v
     flat, flon, fh = ig.ecef_to_geodetic(r_fix)
     fv_n = np.einsum("kji,kj->ki", ig.C_n_e(flat, flon), v_fix)
     return GnssFixes(k=k, idx=idx, t_valid_s=t[idx], t_avail_s=t[idx] + cfg.latency_s,
                      r_e=r_fix, v_e=v_fix, lat_rad=flat, lon_rad=flon, h_m=fh, v_n=fv_n,
-                     n_sat=np.asarray(n_sat))
+                     n_sat=np.asarray(n_sat), pos_var_n=pos_var_n)
 
 
 def gnss_from_chunk(chunk: Any, config: GnssConfig | None = None, seed: int = 0) -> GnssFixes:
@@ -244,7 +262,7 @@ def gnss_from_chunk(chunk: Any, config: GnssConfig | None = None, seed: int = 0)
 
 
 EXTRA_KEYS = ("gnss_valid", "gnss_t_valid_s", "gnss_lat_rad", "gnss_lon_rad", "gnss_h_m",
-              "gnss_v_n", "gnss_n_sat")
+              "gnss_v_n", "gnss_n_sat", "gnss_pos_var_n")
 
 
 class GnssStream:
@@ -264,12 +282,13 @@ class GnssStream:
     def extra(self, chunk: Any) -> dict[str, Array]:
         """Per-sample columns (NaN/0/False where no fix is delivered); keys ``EXTRA_KEYS``:
         gnss_valid (bool), gnss_t_valid_s, gnss_lat_rad, gnss_lon_rad, gnss_h_m,
-        gnss_v_n (N, 3) m/s, gnss_n_sat."""
+        gnss_v_n (N, 3) m/s, gnss_n_sat, gnss_pos_var_n (N, 3) m² (north, east, down
+        variances of the fix error, :class:`GnssFixes`)."""
         fx = gnss_from_chunk(chunk, self.config, self.seed)
         for i in range(len(fx.idx)):
             self._pending.append((float(fx.t_avail_s[i]), (
                 fx.t_valid_s[i], fx.lat_rad[i], fx.lon_rad[i], fx.h_m[i], fx.v_n[i],
-                fx.n_sat[i])))
+                fx.n_sat[i], fx.pos_var_n[i])))
         t = np.asarray(chunk.t_s, dtype=float)
         n = len(t)
         out: dict[str, Array] = {
@@ -280,6 +299,7 @@ class GnssStream:
             "gnss_h_m": np.full(n, np.nan),
             "gnss_v_n": np.full((n, 3), np.nan),
             "gnss_n_sat": np.zeros(n, dtype=np.int16),
+            "gnss_pos_var_n": np.full((n, 3), np.nan),
         }
         keep: list[tuple[float, tuple[Any, ...]]] = []
         for t_avail, rec in self._pending:
@@ -289,7 +309,8 @@ class GnssStream:
                 continue
             out["gnss_valid"][at] = True
             (out["gnss_t_valid_s"][at], out["gnss_lat_rad"][at], out["gnss_lon_rad"][at],
-             out["gnss_h_m"][at], out["gnss_v_n"][at], out["gnss_n_sat"][at]) = rec
+             out["gnss_h_m"][at], out["gnss_v_n"][at], out["gnss_n_sat"][at],
+             out["gnss_pos_var_n"][at]) = rec
         self._pending = keep
         return out
 

@@ -42,7 +42,7 @@ def test_describe_reports_topics_counts_rates(mcap_file):
     # rate = (count - 1) / file span: exact for the full-rate topic
     assert topics["/imu/data"]["rate_hz"] == pytest.approx(RATE, rel=1e-9)
     # decimated topics: one message per slot, the span is the file's -> within one message
-    for name, rate in (("/imu/truth", 50), ("/gnss/fix", 10), ("/tf", 50)):
+    for name, rate in (("/imu/truth", 50), ("/platform/fix", 10), ("/tf", 50)):
         assert abs(topics[name]["rate_hz"] - rate) <= rate / (DURATION * rate - 1) + 1e-9
     assert d["message_count"] == sum(t["count"] for t in d["topics"])
     assert d["duration_s"] == pytest.approx(DURATION - 1 / RATE, abs=1e-9)

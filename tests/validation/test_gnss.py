@@ -184,3 +184,30 @@ def test_stream_carries_late_fixes_across_chunks():
         np.testing.assert_array_equal(np.concatenate([p[key] for p in parts]), whole[key])
     # 24 fixes (0.5 .. 12.0 s); the last one (available at 12.3 s) is still pending
     assert whole["gnss_valid"].sum() == 23
+
+
+@pytest.mark.parametrize("model", ["ls", "white"])
+def test_reported_variances_equal_the_spread_over_seeds(model):
+    """pos_var_n is the variance of the fix error at an epoch over independent runs (seeds):
+    the Monte Carlo spread of 1000 seeds agrees per axis. For "ls" this checks the propagation
+    G diag(σ²) Gᵀ of every ranging-error term (biases included: they differ between seeds)."""
+    t, dt, lat, lon, h, v_n, C = _track(2.0, 10.0)
+    cfg = GnssConfig(model=model, pos_sd_m=(1.0, 2.0, 3.0))
+    n = 1000
+    err_n = np.empty((n, 3))
+    for s in range(n):
+        fx = virtual_gnss(t[:6], dt[:6], lat[:6], lon[:6], h[:6], v_n[:6], config=cfg, seed=s)
+        i = int(fx.idx[0])
+        C_en = ig.C_n_e(lat[i], lon[i]).T
+        err_n[s] = C_en @ (fx.r_e[0] - ig.geodetic_to_ecef(lat[i], lon[i], h[i]))
+    var = fx.pos_var_n[0]
+    # same epoch and geometry in every seed, so every run reports the same variances
+    assert np.all(var > 0.1)
+    # the sample variance of 1000 normal draws has a relative SD of sqrt(2/999) = 4.5 %: 4 SD
+    np.testing.assert_allclose(err_n.var(axis=0), var, rtol=0.18)
+    if model == "white":
+        np.testing.assert_array_equal(var, [1.0, 4.0, 9.0])
+    else:
+        assert var[2] > var[0] and var[2] > var[1]  # vertical worse than horizontal (VDOP > HDOP)
+    free = virtual_gnss(t, dt, lat, lon, h, v_n, config=cfg.error_free(), seed=0)
+    assert np.all(free.pos_var_n == 0)

@@ -119,7 +119,7 @@ def test_odometry_layout_matches_reference(child):
     ref = reference("nav_msgs/msg/Odometry")
     for k in range(N):
         msg = {
-            "header": {"stamp": stamp(int(T_NS[k])), "frame_id": "map"},
+            "header": {"stamp": stamp(int(T_NS[k])), "frame_id": "odom"},
             "child_frame_id": child,
             "pose": {
                 "pose": {"position": vec(cols["p"][k]), "orientation": quat(cols["q"][k])},
@@ -136,7 +136,7 @@ def test_odometry_layout_matches_reference(child):
 def test_tf_layout_matches_reference():
     enc = T._tf_layout()
     cols = {"stamp": T_NS}
-    for i in range(5):
+    for i in range(len(T.TF_FRAMES) - 1):
         cols[f"t{i}"] = rng.standard_normal((N, 3))
         cols[f"q{i}"] = rng.standard_normal((N, 4))
     out = enc.encode(N, cols)
@@ -152,7 +152,7 @@ def test_tf_layout_matches_reference():
                         "rotation": quat(cols[f"q{i}"][k]),
                     },
                 }
-                for i in range(5)
+                for i in range(len(T.TF_FRAMES) - 1)
             ]
         }
         assert out[k].tobytes() == ref(msg)

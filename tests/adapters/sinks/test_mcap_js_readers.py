@@ -96,9 +96,8 @@ def test_the_old_schema_spelling_is_rejected_by_foxglove(tmp_path):
     """Control: the ``MSG: std_msgs/msg/Header`` spelling this project wrote before fails in the
     JS readers (so the passing tests above are not vacuous)."""
     _require_node()
-    from mcap.writer import Writer
-
     from agisim_replay.adapters.sinks.mcap_schemas import ros2msg_text
+    from mcap.writer import Writer
 
     path = tmp_path / "old.mcap"
     text = ros2msg_text("sensor_msgs/msg/JointState").replace("MSG: std_msgs/Header", "MSG: std_msgs/msg/Header")

@@ -260,11 +260,12 @@ def test_round_trip_every_ros_topic(turn_file):
         "/imu/data",
         "/imu/increments",
         "/imu/truth",
-        "/gnss/fix",
+        "/platform/fix",
         "/platform/odom",
         "/imu/odom",
         "/tf",
         "/gimbal/joint_states",
+        "/robot_description",
     }
     # every IMU sample, in order, stamped with the stream clock
     for name in ("/imu/data", "/imu/increments"):
@@ -293,7 +294,7 @@ def test_round_trip_every_ros_topic(turn_file):
     # decimated truth topics: the first sample of every 1/rate slot of the stream clock
     for name, rate in (
         ("/imu/truth", 50),
-        ("/gnss/fix", 10),
+        ("/platform/fix", 10),
         ("/platform/odom", 50),
         ("/imu/odom", 50),
         ("/tf", 50),
@@ -309,14 +310,16 @@ def test_round_trip_every_ros_topic(turn_file):
         np.testing.assert_array_equal(vec(m.linear_acceleration), chunk.true.f_ibI_bI[k] * [1, -1, -1])
         np.testing.assert_array_equal(vec(m.angular_velocity), chunk.true.omega_ibI_bI[k] * [1, -1, -1])
         assert not np.any(m.linear_acceleration_covariance)
-    for lt, m in topics["/gnss/fix"]:
+    for lt, m in topics["/platform/fix"]:
         k = idx[lt]
         np.testing.assert_allclose(
             [m.latitude, m.longitude, m.altitude],
-            [np.degrees(chunk.imu.lat_rad[k]), np.degrees(chunk.imu.lon_rad[k]), chunk.imu.h_m[k]],
+            [np.degrees(chunk.platform.lat_rad[k]), np.degrees(chunk.platform.lon_rad[k]), chunk.platform.h_m[k]],
             rtol=EPS,
         )
-        assert m.status.status == 0 and m.position_covariance_type == 3
+        # truth claims no accuracy: covariance unknown (type 0, zeros), frame of the platform
+        assert m.status.status == 0 and m.position_covariance_type == 0 and not any(m.position_covariance)
+        assert m.header.frame_id == "base_link" and stamp_ns(m.header) == lt
     for lt, m in topics["/gimbal/joint_states"]:
         assert m.name == ["gimbal_pan_joint", "gimbal_tilt_joint", "gimbal_roll_joint"]
         np.testing.assert_array_equal(m.position, chunk.gimbal_rad[idx[lt]])
@@ -327,7 +330,7 @@ def test_round_trip_every_ros_topic(turn_file):
     for name, pose in (("/platform/odom", chunk.platform), ("/imu/odom", chunk.imu)):
         for lt, m in topics[name]:
             k = idx[lt]
-            assert m.header.frame_id == "map"
+            assert m.header.frame_id == "odom"  # REP-105; odom = map (tf map -> odom is the identity)
             assert m.child_frame_id == ("base_link" if name == "/platform/odom" else "imu_link")
             pos = C0 @ (ecef(pose.lat_rad[k], pose.lon_rad[k], pose.h_m[k]) - r0)
             np.testing.assert_allclose(vec(m.pose.pose.position), pos, atol=EPS_POS_M)
@@ -339,7 +342,9 @@ def test_round_trip_every_ros_topic(turn_file):
     stats = summary.statistics
     assert stats.message_count == sum(len(v) for v in topics.values())
     assert stats.message_start_time == t_ns[0] and stats.message_end_time == t_ns[-1]
-    assert summary.chunk_indexes and len(summary.schemas) == 6
+    assert summary.chunk_indexes and len(summary.schemas) == 7
+    (_, urdf), = topics["/robot_description"]
+    assert urdf.data.startswith('<?xml version="1.0"?>') and '<robot name="agisim_gimbal">' in urdf.data
     # MCAP ros2 profile: every channel carries offered_qos_profiles (YAML; none recorded)
     assert all(ch.metadata == {"offered_qos_profiles": "[]"} for ch in summary.channels.values())
     assert n == len(topics["/imu/data"])
@@ -379,14 +384,17 @@ def test_orientation_and_tf_chain_equal_imu_truth(turn_file):
     for lt, m in topics["/tf"]:
         k = idx[lt]
         chain = [(tf.header.frame_id, tf.child_frame_id) for tf in m.transforms]
-        assert chain == [
-            ("map", "base_link"),
+        assert chain == [  # REP-105: map -> odom -> base_link, then the gimbal
+            ("map", "odom"),
+            ("odom", "base_link"),
             ("base_link", "gimbal_pan"),
             ("gimbal_pan", "gimbal_tilt"),
             ("gimbal_tilt", "gimbal_roll"),
             ("gimbal_roll", "imu_link"),
         ]
         assert all(stamp_ns(tf.header) == lt for tf in m.transforms)
+        odom = m.transforms[0].transform
+        assert list(vec(odom.translation)) == [0, 0, 0] and list(quat(odom.rotation)) == [0, 0, 0, 1]
         R, t = np.eye(3), np.zeros(3)
         for tf in m.transforms:
             t = t + R @ vec(tf.transform.translation)
@@ -495,7 +503,8 @@ def test_foxglove_profile_json(tmp_path):
     t_ns = chunk.time_ns()
     idx = {int(t): k for k, t in enumerate(t_ns)}
     names = {topic: (v[0][0].name, v[0][0].encoding, v[0][1].message_encoding) for topic, v in raw.items()}
-    assert names["/gnss/fix"] == ("foxglove.LocationFix", "jsonschema", "json")
+    assert names["/platform/fix"] == ("foxglove.LocationFix", "jsonschema", "json")
+    assert names["/robot_description"] == ("agisim.RobotDescription", "jsonschema", "json")
     assert names["/tf"] == ("foxglove.FrameTransforms", "jsonschema", "json")
     assert names["/platform/pose"] == ("foxglove.PoseInFrame", "jsonschema", "json")
     assert names["/imu/data"] == ("agisim.Imu", "jsonschema", "json")
@@ -513,11 +522,12 @@ def test_foxglove_profile_json(tmp_path):
         la = d["linear_acceleration"]
         np.testing.assert_array_equal([la["x"], la["y"], la["z"]], chunk.meas.f_ibI_bI[k] * [1, -1, -1])
         assert d["interval"] == chunk.dt_s[k]
-    for _, _, m in raw["/gnss/fix"]:
+    for _, _, m in raw["/platform/fix"]:
         d = json.loads(m.data)
         k = idx[m.log_time]
-        assert d["latitude"] == np.degrees(chunk.imu.lat_rad[k])
-        assert d["altitude"] == chunk.imu.h_m[k]
+        assert d["latitude"] == np.degrees(chunk.platform.lat_rad[k])
+        assert d["altitude"] == chunk.platform.h_m[k]
+        assert d["position_covariance_type"] == 0 and d["frame_id"] == "base_link"
     for _, _, m in raw["/tf"]:
         d = json.loads(m.data)
         assert [(t["parent_frame_id"], t["child_frame_id"]) for t in d["transforms"]][-1] == (
@@ -614,7 +624,7 @@ def test_unwritable_location_is_one_line_error_even_for_root():
         ({"bogus": 1}, "unknown mcap option"),
         ({"profile": "ros1"}, "profile"),
         ({"compression": "gzip"}, "compression"),
-        ({"gnss_rate_hz": -1}, "gnss_rate_hz"),
+        ({"fix_rate_hz": -1}, "fix_rate_hz"),
         ({"tf_rate_hz": "fast"}, "tf_rate_hz"),
         ({"overwrite": "maybe"}, "overwrite"),
         ({"foxglove_encoding": "xml", "profile": "foxglove"}, "foxglove_encoding"),
@@ -629,14 +639,14 @@ def test_bad_options_are_usage_errors(tmp_path, options, match):
 def test_query_parameters_select_profile_and_rates(tmp_path):
     chunk, info = make_run("turn", duration_s=1.0, rate_hz=200.0)
     path = tmp_path / "q.mcap"
-    sink = McapSink(f"{path}?profile=foxglove&gnss_rate_hz=2&tf_rate_hz=0", {})
+    sink = McapSink(f"{path}?profile=foxglove&fix_rate_hz=2&tf_rate_hz=0", {})
     sink.open(info)
     sink.write(chunk)
     sink.close("ok")
     raw = read_raw(path)
     assert "/tf" not in raw
     slots = chunk.time_ns() // 500_000_000  # 2 Hz: first sample of each 0.5 s slot
-    assert len(raw["/gnss/fix"]) == len(np.unique(slots))
+    assert len(raw["/platform/fix"]) == len(np.unique(slots))
     assert raw["/imu/data"][0][1].message_encoding == "json"
     with pytest.raises(UsageError):
         McapSink(f"{path}?nope=1", {})
@@ -684,14 +694,17 @@ def test_negative_log_time_is_a_sink_error(tmp_path):
 
 
 @pytest.mark.parametrize("profile", ["ros2", "foxglove"])
-def test_virtual_gnss_in_extra_replaces_the_truth_fix(tmp_path, profile):
-    """When the chunk carries virtual GNSS (validation.gnss_extra columns), /gnss/fix holds
-    those fixes, stamped at their time of validity, with unknown covariance."""
+def test_virtual_gnss_fixes_on_gnss_fix(tmp_path, profile):
+    """When the run carries virtual GNSS (validation.gnss_extra columns), /gnss/fix holds those
+    fixes, stamped at their time of validity, with the diagonal covariance of the receiver's
+    error model (ENU); without it there is no /gnss/fix at all."""
     from dataclasses import replace
 
+    from agisim_replay.pipeline import GNSS_FIELDS
     from agisim_replay.validation.gnss import GnssConfig, gnss_extra
 
     chunk, info = make_run("turn", duration_s=2.0, rate_hz=200.0)
+    info = replace(info, extra_fields=dict(GNSS_FIELDS))
     cfg = GnssConfig(rate_hz=2.0, latency_s=0.05)
     chunk = replace(chunk, extra=gnss_extra(chunk, cfg, seed=3))
     ex = chunk.extra
@@ -706,11 +719,15 @@ def test_virtual_gnss_in_extra_replaces_the_truth_fix(tmp_path, profile):
         for (_, m), k in zip(fixes, rows, strict=True):
             assert stamp_ns(m.header) == chunk.t0_ns + round(ex["gnss_t_valid_s"][k] * 1e9)
             assert m.latitude == np.degrees(ex["gnss_lat_rad"][k])
-            assert m.altitude == ex["gnss_h_m"][k] and m.position_covariance_type == 0
+            assert m.altitude == ex["gnss_h_m"][k] and m.position_covariance_type == 2
+            var_n = ex["gnss_pos_var_n"][k]
+            np.testing.assert_array_equal(np.reshape(m.position_covariance, (3, 3)), np.diag(var_n[[1, 0, 2]]))
+            assert m.header.frame_id == "imu_link" and min(var_n) > 0.1
     else:
         fixes = read_raw(path)["/gnss/fix"]
         assert [m.log_time for _, _, m in fixes] == t_ns[rows].tolist()
         for (_, _, m), k in zip(fixes, rows, strict=True):
             d = json.loads(m.data)
             assert d["longitude"] == np.degrees(ex["gnss_lon_rad"][k])
-            assert d["position_covariance_type"] == 0
+            assert d["position_covariance_type"] == 2
+            assert d["position_covariance"] == np.diag(ex["gnss_pos_var_n"][k][[1, 0, 2]]).ravel().tolist()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -111,34 +110,22 @@ def test_orientation_and_tf_equal_imu_truth_end_to_end(tmp_path):
 
 
 def test_same_input_and_seed_give_identical_bytes(tmp_path, monkeypatch):
-    files = []
-    for name in ("a", "b"):
-        d = tmp_path / name
-        d.mkdir()
-        monkeypatch.chdir(d)  # same relative output path -> same recorded config
-        run(
-            RunConfig(
-                source="synthetic:turn?duration=3",
-                outputs=["run.mcap"],
-                imu_rate_hz=200.0,
-                seed=9,
-                quiet=True,
-            )
-        )
-        files.append((d / "run.mcap").read_bytes())
-    assert files[0] == files[1]
-    monkeypatch.chdir(tmp_path / "a")
-    os.remove("run.mcap")
-    run(
-        RunConfig(
-            source="synthetic:turn?duration=3",
-            outputs=["run.mcap"],
-            imu_rate_hz=200.0,
-            seed=10,
-            quiet=True,
-        )
-    )
-    assert (tmp_path / "a" / "run.mcap").read_bytes() != files[0]
+    """Same input, config and seed -> the same bytes, wherever the file is written (absolute or
+    relative target, any directory): the metadata holds the output's file name only."""
+
+    def once(target, seed=9):
+        run(RunConfig(source="synthetic:turn?duration=3", outputs=[str(target)], imu_rate_hz=200.0, seed=seed,
+                      quiet=True))
+        return Path(target).read_bytes()
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b" / "deeper").mkdir(parents=True)
+    first = once(tmp_path / "a" / "run.mcap")
+    assert once(tmp_path / "b" / "deeper" / "run.mcap") == first
+    monkeypatch.chdir(tmp_path / "b")
+    assert once("run.mcap") == first
+    assert str(tmp_path).encode() not in first
+    assert once(tmp_path / "a" / "seed10.mcap", seed=10) != first
 
 
 def test_cli_foxglove_profile(tmp_path):
@@ -162,12 +149,12 @@ def test_cli_foxglove_profile(tmp_path):
         reader = mcap_reader.make_reader(f)
         summary = reader.get_summary()
         by_topic = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
-        msgs = list(reader.iter_messages(topics=["/gnss/fix"]))
+        msgs = list(reader.iter_messages(topics=["/platform/fix"]))
         assert reader.get_header().profile == ""
-    assert by_topic["/gnss/fix"] == "foxglove.LocationFix"
+    assert by_topic["/platform/fix"] == "foxglove.LocationFix" and "/gnss/fix" not in by_topic
     assert by_topic["/tf"] == "foxglove.FrameTransforms"
     fix = json.loads(msgs[0][2].data)
-    assert 31.9 < fix["latitude"] < 32.1 and fix["position_covariance_type"] == 3
+    assert 31.9 < fix["latitude"] < 32.1 and fix["position_covariance_type"] == 0
 
 
 @pytest.mark.parametrize("where", ["missing", "proc"])
@@ -265,7 +252,7 @@ def test_cli_sink_options_and_toml_config(tmp_path, capsys):
         "--config",
         str(conf),
         "--sink-opt",
-        "mcap.gnss_rate_hz=2",
+        "mcap.fix_rate_hz=2",
     ]
     assert main(argv) == 0
     with open(path, "rb") as f:
@@ -274,7 +261,7 @@ def test_cli_sink_options_and_toml_config(tmp_path, capsys):
     topics = {ch.topic: cid for cid, ch in summary.channels.items()}
     assert "/tf" not in topics
     assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
-    assert summary.statistics.channel_message_counts[topics["/gnss/fix"]] <= 5
+    assert summary.statistics.channel_message_counts[topics["/platform/fix"]] <= 5
     capsys.readouterr()
     rc = main(["synthetic:turn?duration=2", "--out", str(tmp_path / "x.mcap"), "-q", "--sink-opt", "mcap.bogus=1"])
     err = capsys.readouterr().err.strip()
@@ -302,3 +289,46 @@ def test_pointing_profile_publishes_commanded_angles(tmp_path) -> None:
     # the stabiliser commands the angles that hold the sensor; its servos follow with a lag, so
     # commanded and actual differ, but by far less than the platform's own motion
     assert 0 < np.max(np.abs(cmd - act)) < 0.05
+
+
+@pytest.mark.parametrize("profile", ["ros2", "foxglove"])
+def test_command_and_pointing_error_topics_in_both_profiles(tmp_path, profile) -> None:
+    """/gimbal/command and /gimbal/pointing_error carry the profile's commanded angles and
+    pointing error (ImuChunk.extra) at the joint-state rate, in both profiles; a profile without
+    them (sine) has neither topic."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    cfg = dict(source="synthetic:turn?duration=3", imu_rate_hz=100.0, gimbal="point:32.004,52.002,1400", seed=2)
+    sim = simulate(cfg["source"], **{k: v for k, v in cfg.items() if k != "source"})
+    path = tmp_path / "p.mcap"
+    run(RunConfig(outputs=[str(path)], quiet=True, sink_options={"mcap": {"profile": profile}}, **cfg))
+    got: dict[str, list] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, ch, msg in reader.iter_messages(topics=["/gimbal/command", "/gimbal/pointing_error"]):
+            got.setdefault(ch.topic, []).append(msg)
+        decode = DecoderFactory()
+        summary = reader.get_summary()
+    idx = {int(t): k for k, t in enumerate(sim.time_ns())}
+    rows = [idx[m.log_time] for m in got["/gimbal/pointing_error"]]
+    assert len(rows) == 151 and rows == [idx[m.log_time] for m in got["/gimbal/command"]]
+    if profile == "ros2":
+        schemas = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
+        dec = {t: decode.decoder_for("cdr", schemas[t]) for t in got}
+        err = [dec["/gimbal/pointing_error"](m.data).angle for m in got["/gimbal/pointing_error"]]
+        cmd = [dec["/gimbal/command"](m.data).position for m in got["/gimbal/command"]]
+    else:
+        err = [json.loads(m.data)["angle"] for m in got["/gimbal/pointing_error"]]
+        cmd = [[(d := json.loads(m.data))["pan"], d["tilt"], d["roll"]] for m in got["/gimbal/command"]]
+    np.testing.assert_array_equal(err, sim.extra["pointing_error_rad"][rows])
+    np.testing.assert_array_equal(cmd, sim.extra["gimbal_cmd_rad"][rows])
+    # the pointing profile solves the angles exactly: its error is rounding, not degrees
+    assert max(err) < 1e-6
+
+    sine = tmp_path / "s.mcap"
+    run(RunConfig(source=cfg["source"], outputs=[str(sine)], imu_rate_hz=100.0, quiet=True,
+                  sink_options={"mcap": {"profile": profile}}))
+    with open(sine, "rb") as fh:
+        topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
+    assert not topics & {"/gimbal/command", "/gimbal/pointing_error"}

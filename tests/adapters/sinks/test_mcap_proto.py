@@ -25,6 +25,8 @@ FILES = {
     "foxglove.PoseInFrame": "foxglove/PoseInFrame.proto",
     "agisim.Imu": "agisim/Imu.proto",
     "agisim.GimbalAngles": "agisim/GimbalAngles.proto",
+    "agisim.RobotDescription": "agisim/RobotDescription.proto",
+    "agisim.PointingError": "agisim/PointingError.proto",
 }
 
 
@@ -79,7 +81,9 @@ def test_encoders_equal_the_protobuf_serializer(seed, n):
     sec = rng.integers(1, 2**33, n)
     nsec = 10 ** rng.integers(0, 9, n) + rng.integers(0, 9, n)
     stamp = sec * 1_000_000_000 + nsec
-    topics = {t.schema_name: t for t in T.foxglove_proto_topics(None)}
+    info = type("Info", (), {"extra_fields": {"gnss_valid": 1, "gimbal_cmd_rad": 3, "pointing_error_rad": 1},
+                             "geometry": None, "config": {}})()
+    topics = {t.schema_name: t for t in T.foxglove_proto_topics(info)}
     assert set(topics) == set(FILES)
     # the encoders behind the topics, driven directly with columns
     imu = ProtoEncoder(
@@ -231,8 +235,10 @@ def test_protobuf_file_end_to_end(tmp_path):
         np.testing.assert_array_equal([la.x, la.y, la.z], sim.meas.f_ibI_bI[k] * [1, -1, -1])
         assert m.interval == sim.dt_s[k]
     idx = {int(t): k for k, t in enumerate(t_ns)}
-    for lt, m in decoded["/gnss/fix"]:
-        assert m.latitude == np.degrees(sim.imu.lat_rad[idx[lt]]) and m.position_covariance_type == 3
+    for lt, m in decoded["/platform/fix"]:
+        assert m.latitude == np.degrees(sim.platform.lat_rad[idx[lt]]) and m.position_covariance_type == 0
+    (_, urdf), = decoded["/robot_description"]
+    assert urdf.data.startswith("<?xml")
     for lt, m in decoded["/tf"]:
         assert [t.child_frame_id for t in m.transforms] == list(T.TF_FRAMES[1:])
         R = np.eye(3)

@@ -12,7 +12,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from agisim_replay.adapters.sinks import mcap_topics
 from agisim_replay.adapters.sinks.mcap_schemas import SEPARATOR, complete_definition, msg_text, ros2msg_text
 
