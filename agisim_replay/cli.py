@@ -1,7 +1,8 @@
 """Command line: ``agisim-replay SOURCE --out TARGET [...]`` and subcommands.
 
 User errors print one line ``agisim-replay: error: …`` and exit 2 (usage) or 1 (input or
-runtime), never a traceback. Ctrl-C finalises the outputs and exits 130.
+runtime), never a traceback. Ctrl-C finalises the outputs and exits 130; SIGTERM (``kill``,
+systemd, a container stop) does the same and exits 143.
 """
 
 from __future__ import annotations
@@ -9,7 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 import tomllib
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -25,6 +28,7 @@ SUBCOMMANDS = {
     "compare": "compare",
     "validate": "validate",
     "allan": "allan",
+    "recover": "recover",
 }
 
 
@@ -196,9 +200,28 @@ def _run_subcommand(name: str, argv: Sequence[str]) -> int:
     return int(mod.run(args) or 0)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that the run finalises its outputs as on Ctrl-C."""
+
+
+def _terminate_like_interrupt(signum: int, frame: Any) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second TERM must not cut the finalising short
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``agisim-replay`` and ``python -m agisim_replay``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate_like_interrupt)
+        try:
+            return _main(argv)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+    return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     logging.basicConfig(format=f"{PROG}: %(message)s", level=logging.INFO if "--quiet" not in argv and "-q" not in argv else logging.WARNING)
     try:
         if argv and argv[0] in SUBCOMMANDS:
@@ -207,9 +230,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AgisimError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return err.exit_code
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; outputs were finalised with what was written", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        what = "terminated" if isinstance(err, Terminated) else "interrupted"
+        print(f"{PROG}: {what}; outputs were finalised with what was written", file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
     except BrokenPipeError:
         return 1
 

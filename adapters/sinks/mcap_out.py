@@ -12,6 +12,9 @@ options. Options (docs/mcap.md has the topics and frames):
 ``joint_state_rate_hz`` /gimbal/joint_states (50)     -- 0 disables a topic; /imu/data and
                        /imu/increments always carry every IMU sample
 ``chunk_bytes``        uncompressed MCAP chunk size (default 1 MiB)
+``chunk_s``            longest stretch of log time in one chunk (default 1 s; 0: size only):
+                       a killed run keeps every chunk closed before, ``agisim-replay recover``
+                       rebuilds the file; paced runs (--realtime/--speed) also fsync each chunk
 ``overwrite``, ``quiet`` (from the command line)
 
 Log and header times are the stream clock (``chunk.time_ns()``), never the wall clock; a
@@ -32,7 +35,7 @@ import numpy as np
 
 from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
-from agisim_replay.records import ImuChunk, RunInfo
+from agisim_replay.records import ImuChunk, RunInfo, concat_chunks
 
 from .mcap_topics import (
     Derived,
@@ -154,7 +157,8 @@ class McapSink(ImuSink):
             merged.update(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
         except ValueError as err:
             raise UsageError(f"bad query string in {target!r}: {err}") from err
-        known = {"profile", "foxglove_encoding", "compression", "chunk_bytes", "overwrite", "quiet", *RATE_DEFAULTS}
+        known = {"profile", "foxglove_encoding", "compression", "chunk_bytes", "chunk_s", "overwrite", "quiet",
+                 *RATE_DEFAULTS}
         unknown = sorted(set(merged) - known)
         if unknown:
             raise UsageError(f"unknown mcap option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
@@ -177,6 +181,12 @@ class McapSink(ImuSink):
             raise UsageError(f"mcap option chunk_bytes={merged['chunk_bytes']!r} must be an integer") from None
         if self.chunk_bytes < 1024:
             raise UsageError("mcap option chunk_bytes must be at least 1024")
+        try:
+            self.chunk_s = float(merged.get("chunk_s", 1.0))
+        except (TypeError, ValueError):
+            raise UsageError(f"mcap option chunk_s={merged['chunk_s']!r} must be a number of seconds") from None
+        if not (np.isfinite(self.chunk_s) and self.chunk_s >= 0):
+            raise UsageError("mcap option chunk_s must be a finite number of seconds >= 0 (0: no time bound)")
         self.rates = {k: _as_rate(k, merged.get(k, v)) for k, v in RATE_DEFAULTS.items()}
         self.overwrite = _as_bool("overwrite", merged.get("overwrite", False))
         self.quiet = _as_bool("quiet", merged.get("quiet", False))
@@ -186,6 +196,8 @@ class McapSink(ImuSink):
         self._state = StreamState()
         self._info: RunInfo | None = None
         self._samples = 0
+        self._held: list[ImuChunk] = []  # pieces not encoded yet (see write)
+        self._held_n = 0
         self._t_first: int | None = None
         self._t_last: int | None = None
 
@@ -231,6 +243,9 @@ class McapSink(ImuSink):
             library=f"agisim-replay/{info.version}",
             compression=self.compression,
             chunk_bytes=self.chunk_bytes,
+            chunk_ns=int(round(self.chunk_s * 1e9)),
+            # a paced run is a live one (SITL, a flight): survive a power loss, not only a kill
+            sync=bool((info.config or {}).get("realtime") or (info.config or {}).get("speed")),
         )
         self._writer = w
         try:
@@ -266,7 +281,8 @@ class McapSink(ImuSink):
                     "noise_omega_sd": _dumps(np.asarray(info.noise_omega_sd, dtype=float)),
                     "profile": self.profile,
                     "sink_options": _dumps(
-                        {"compression": self.compression, "foxglove_encoding": self.foxglove_encoding, **self.rates}
+                        {"compression": self.compression, "foxglove_encoding": self.foxglove_encoding,
+                         "chunk_bytes": self.chunk_bytes, "chunk_s": self.chunk_s, **self.rates}
                     ),
                     "frames": (
                         "ROS REP-103/105: imu_link FLU; map = ENU fixed at the first platform "
@@ -280,8 +296,38 @@ class McapSink(ImuSink):
 
     # ------------------------------------------------------------------ write
     def write(self, chunk: ImuChunk) -> None:
+        """Encode and write ``chunk``. Small pieces (a paced run hands over one sample at a
+        time) are held until the stream enters the next ``chunk_s`` slot and then encoded as one
+        block: the file gets the same chunks, at a fraction of the per-call cost."""
         if self._writer is None or self._info is None:
             raise SinkError("mcap sink: write() before open()")
+        if len(chunk) == 0:
+            return
+        t_min = int(chunk.t0_ns) + int(round(float(np.min(chunk.t_s)) * 1e9))
+        if t_min < 0:
+            raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {t_min}")
+        if self._held and chunk.segment != self._held[0].segment:
+            self._release()
+        self._held.append(chunk)
+        self._held_n += len(chunk)
+        if self._held_due(chunk):
+            self._release()
+
+    def _held_due(self, last: ImuChunk) -> bool:
+        ns = int(round(self.chunk_s * 1e9))
+        if not ns or self._held_n >= BLOCK_SAMPLES:
+            return True
+        first = self._held[0]
+        t_first = int(first.t0_ns) + int(round(float(first.t_s[0]) * 1e9))
+        t_last = int(last.t0_ns) + int(round(float(last.t_s[-1]) * 1e9))
+        return t_first // ns != t_last // ns
+
+    def _release(self) -> None:
+        """Encode and write the held pieces (in blocks of at most BLOCK_SAMPLES)."""
+        held, self._held, self._held_n = self._held, [], 0
+        if not held:
+            return
+        chunk = held[0] if len(held) == 1 else concat_chunks(held)
         n = len(chunk)
         try:
             for start in range(0, n, BLOCK_SAMPLES):
@@ -294,8 +340,6 @@ class McapSink(ImuSink):
         assert self._writer is not None
         d = Derived(block, self._info, self._state)
         t_ns = d.t_ns
-        if len(block) and int(t_ns.min()) < 0:
-            raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {int(t_ns.min())}")
         batches: list[MessageBatch] = []
         sampled: list[tuple[int, np.ndarray, np.ndarray]] = []
         for topic, cid, dec in self._topics:
@@ -311,10 +355,10 @@ class McapSink(ImuSink):
             else:
                 batches.append(MessageBatch(cid, t_ns[sel], topic.encode(d, sel)))
         d.remember()
-        if sampled:
-            self._writer.add_sampled(t_ns, sampled)
-        if batches:
-            self._writer.add_batches(batches)
+        # one stretch of time in two adds: close chunks only once both are in (time order)
+        self._writer.add_sampled(t_ns, sampled, defer=True)
+        self._writer.add_batches(batches, defer=True)
+        self._writer.maybe_flush()
         self._samples += len(block)
         if len(block):
             self._t_first = int(t_ns[0]) if self._t_first is None else self._t_first
@@ -342,6 +386,11 @@ class McapSink(ImuSink):
         if status == "failed" or self._writer is None:
             self._discard()
             return None
+        try:
+            self._release()  # the held pieces (cannot write them: a SinkError, nothing kept)
+        except SinkError:
+            self._discard()
+            raise
         try:
             self._writer.recover()
             span = 0.0 if self._t_first is None else (self._t_last - self._t_first) * 1e-9  # type: ignore[operator]

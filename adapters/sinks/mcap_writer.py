@@ -10,13 +10,19 @@ caps a 400 Hz run with several topics far below our throughput target. Here a ba
 messages from several channels is merged into log-time order, framed and indexed with a few
 numpy operations. Nothing depends on the wall clock, so equal input gives equal bytes.
 
-Crash safety: every record group is built in memory and written with one ``write``; the offset
-and CRC of the last complete group are kept, so ``finish`` after an interruption (even one
-that hit in the middle of a ``write``) first truncates back to that point.
+Crash safety: every record group is built in memory and written with one ``write``, then
+handed to the operating system (``flush``; with ``sync`` also ``fsync``), so after a SIGKILL
+(or, with ``sync``, a power loss) the file holds the header, schemas, channels and metadata
+and every chunk closed so far: ``agisim-replay recover`` rebuilds an indexed file from them.
+``chunk_ns`` bounds a chunk in log time (chunks never span a multiple of ``chunk_ns``: a paced
+run loses at most that much). The offset and CRC of the last complete group are kept, so
+``finish`` after an interruption (even one that hit in the middle of a ``write``) first
+truncates back to that point.
 """
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -116,7 +122,10 @@ class McapFileWriter:
 
     ``profile`` is the header profile (``"ros2"`` or ``""``); ``library`` a fixed identifier
     (no wall clock, no host names); ``compression`` ``zstd``/``lz4``/``none``; chunks close once
-    they hold at least ``chunk_bytes`` uncompressed bytes.
+    they hold at least ``chunk_bytes`` uncompressed bytes, and (``chunk_ns`` > 0) at every
+    multiple of ``chunk_ns`` of the log time: a chunk is written as soon as the first message
+    of the next time slot arrives. ``sync``: ``os.fsync`` after every write (survives a power
+    loss, not just a killed process).
     """
 
     def __init__(
@@ -127,6 +136,8 @@ class McapFileWriter:
         library: str,
         compression: str = "zstd",
         chunk_bytes: int = 1 << 20,
+        chunk_ns: int = 0,
+        sync: bool = False,
     ) -> None:
         self._out = out
         self._profile = profile
@@ -134,6 +145,8 @@ class McapFileWriter:
         self._compression = "" if compression == "none" else compression
         self._compress = _compressor(compression)
         self._chunk_bytes = int(chunk_bytes)
+        self._chunk_ns = int(chunk_ns)
+        self._sync = bool(sync)
         self._schemas: list[bytes] = []
         self._channels: list[bytes] = []
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
@@ -158,6 +171,9 @@ class McapFileWriter:
         if self._out.tell() != self._good_offset:
             self._out.seek(self._good_offset)
         self._out.write(data)
+        self._out.flush()  # to the OS: a killed process keeps what was written
+        if self._sync:
+            os.fsync(self._out.fileno())
         self._crc = zlib.crc32(data, self._crc)
         self._good_offset += len(data)
 
@@ -210,9 +226,10 @@ class McapFileWriter:
         self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _str(name)))
 
     # ------------------------------------------------------------------ messages
-    def add_batches(self, batches: list[MessageBatch]) -> None:
+    def add_batches(self, batches: list[MessageBatch], defer: bool = False) -> None:
         """Add messages of several channels, merged into log-time order (ties keep the order
-        of ``batches``). Sequence numbers count per channel from 0."""
+        of ``batches``). Sequence numbers count per channel from 0. ``defer``: do not close
+        chunks yet (more messages of the same stretch of time follow; call ``maybe_flush``)."""
         batches = [b for b in batches if len(b.log_time_ns)]
         if not batches:
             return
@@ -283,10 +300,11 @@ class McapFileWriter:
         lo, hi = int(time_all.min()), int(time_all.max())
         self._t_min = lo if self._t_min is None else min(self._t_min, lo)
         self._t_max = hi if self._t_max is None else max(self._t_max, hi)
-        if p.nbytes >= self._chunk_bytes:
-            self.flush()
+        if not defer:
+            self.maybe_flush()
 
-    def add_sampled(self, t_ns: np.ndarray, parts: list[tuple[int, np.ndarray, np.ndarray]]) -> None:
+    def add_sampled(self, t_ns: np.ndarray, parts: list[tuple[int, np.ndarray, np.ndarray]],
+                    defer: bool = False) -> None:
         """Add fixed-size messages of several channels that are all stamped at sample times.
 
         ``t_ns`` (n,) are the sample times (non-decreasing); each part is ``(channel_id, rows,
@@ -294,6 +312,8 @@ class McapFileWriter:
         ``(n_c, MESSAGE_HEADER_SIZE + size_c)`` uint8 whose first MESSAGE_HEADER_SIZE bytes
         this method fills (a CdrEncoder with ``prefix=MESSAGE_HEADER_SIZE`` makes them). Output
         order: by sample, then by the order of ``parts`` — the same as ``add_batches``.
+
+        ``defer`` as for ``add_batches``.
 
         Fast path: samples are grouped by the set of channels they carry; every group is one
         2-D array (its channels' records side by side), and the chunk is the concatenation of
@@ -391,12 +411,25 @@ class McapFileWriter:
         lo, hi = int(t_ns[ks].min()), int(t_ns[ks].max())
         self._t_min = lo if self._t_min is None else min(self._t_min, lo)
         self._t_max = hi if self._t_max is None else max(self._t_max, hi)
-        if p.nbytes >= self._chunk_bytes:
-            self.flush()
+        if not defer:
+            self.maybe_flush()
 
-    def flush(self) -> None:
+    def maybe_flush(self) -> None:
+        """Close the chunks that are due: ``chunk_bytes`` reached, or a ``chunk_ns`` slot ended."""
+        p = self._pending
+        if p.nbytes >= self._chunk_bytes:
+            self.flush(final=False)
+        elif self._chunk_ns and p.log_time:
+            first = min(int(t.min()) for t in p.log_time)
+            last = max(int(t.max()) for t in p.log_time)
+            if first // self._chunk_ns != last // self._chunk_ns:  # a time slot is complete
+                self.flush(final=False)
+
+    def flush(self, final: bool = True) -> None:
         """Write the pending messages as chunks of about ``chunk_bytes`` (cut at message
-        boundaries), each followed by its message indexes, in one write."""
+        boundaries and, with ``chunk_ns``, where the log time enters a new slot), each followed
+        by its message indexes, in one write. ``final=False`` (with ``chunk_ns``) keeps the
+        messages of the last, possibly incomplete, time slot pending."""
         p = self._pending
         if not p.records:
             return
@@ -405,9 +438,28 @@ class McapFileWriter:
         ltime = np.concatenate(p.log_time)
         offs = np.concatenate(p.offset)
         total = int(data_all.shape[0])
-        targets = np.arange(self._chunk_bytes, total, self._chunk_bytes)
-        cuts = np.unique(np.searchsorted(offs, targets))
-        bounds = [0, *[int(c) for c in cuts if 0 < c < len(offs)], len(offs)]
+        if ltime.shape[0] > 1 and bool(np.any(ltime[1:] < ltime[:-1])):
+            # several adds of one stretch of time (sampled topics, then the others): merge them
+            # into log-time order (stable: ties keep the order they were added in)
+            order = np.argsort(ltime, kind="stable")
+            size = np.diff(np.append(offs, total))[order]
+            new_offs = np.concatenate(([0], np.cumsum(size)[:-1]))
+            data_all = data_all[np.repeat(offs[order] - new_offs, size) + np.arange(total)]
+            chan, ltime, offs = chan[order], ltime[order], new_offs
+        keep = len(offs)  # messages written now: [0, keep)
+        cut_list = [np.searchsorted(offs, np.arange(self._chunk_bytes, total, self._chunk_bytes))]
+        if self._chunk_ns:
+            slot = np.floor_divide(ltime, self._chunk_ns)
+            cut_list.append(np.nonzero(slot[1:] != slot[:-1])[0] + 1)
+            if not final:
+                keep = int(np.searchsorted(slot, slot[-1]))  # first message of the last slot
+                if keep == 0:  # one slot so far: wait for its end, unless it outgrew chunk_bytes
+                    if total < self._chunk_bytes:
+                        return
+                    keep = len(offs)
+        cuts = np.unique(np.concatenate(cut_list))
+        bounds = [0, *[int(c) for c in cuts if 0 < c < keep], keep]
+        end = int(offs[keep]) if keep < len(offs) else total
         out: list[bytes] = []
         indexes: list[bytes] = []
         pos = self._good_offset
@@ -421,7 +473,14 @@ class McapFileWriter:
             pos += len(blob)
         self._emit(b"".join(out))
         self._chunk_indexes.extend(indexes)
-        self._pending = _Pending()
+        rest = _Pending()
+        if keep < len(offs):
+            rest.records.append(data_all[end:].copy())
+            rest.channel.append(chan[keep:])
+            rest.log_time.append(ltime[keep:])
+            rest.offset.append(offs[keep:] - end)
+            rest.nbytes = total - end
+        self._pending = rest
 
     def _chunk_bytes_at(
         self,

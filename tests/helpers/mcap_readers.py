@@ -33,10 +33,11 @@ def node_unavailable() -> str | None:
     return None
 
 
-def js_digest(paths: list[Path]) -> dict[str, Any]:
-    """{str(path): digest} from the Node readers (every path in one Node process)."""
+def js_digest(paths: list[Path], stream: bool = False) -> dict[str, Any]:
+    """{str(path): digest} from the Node readers (every path in one Node process); ``stream``:
+    per-topic counts from @mcap/core's McapStreamReader instead (no index needed)."""
     out = subprocess.run(
-        ["node", str(JS_DIR / "decode_mcap.mjs"), *map(str, paths)],
+        ["node", str(JS_DIR / "decode_mcap.mjs"), *(["--stream"] if stream else []), *map(str, paths)],
         capture_output=True, text=True, timeout=600, check=False,
     )
     if out.returncode != 0:

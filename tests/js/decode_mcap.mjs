@@ -4,16 +4,20 @@
 // @mcap/support's descriptor loader) for protobuf, JSON.parse for json.
 //
 // usage: node decode_mcap.mjs FILE.mcap [...]   -> one JSON object on stdout, keyed by file
+//        node decode_mcap.mjs --stream FILE [...] -> per topic, the messages McapStreamReader
+//          reads from the start of a file without using its index or summary (a file cut off
+//          by a kill: the messages of its complete chunks)
 //
 // Per topic it reports the message count, decode errors, the sum of log times, and per field
 // path ("a.b[]" for arrays) the number of numeric values, the sum of their float64 bit patterns
 // mod 2^64 (an exact, order-independent checksum) and the distinct string values. The Python
 // side (tests/adapters/sinks/test_mcap_js_readers.py) computes the same from the Python readers.
-import { open } from "node:fs/promises";
+import { open, readFile } from "node:fs/promises";
 
 import { parse as parseMessageDefinition } from "@foxglove/rosmsg";
 import { MessageReader } from "@foxglove/rosmsg2-serialization";
-import { McapIndexedReader } from "@mcap/core";
+
+import { McapIndexedReader, McapStreamReader } from "@mcap/core";
 import { loadDecompressHandlers, protobufFromBinaryDescriptor } from "@mcap/support";
 
 class FileReadable {
@@ -173,10 +177,35 @@ async function decodeFile(path) {
   }
 }
 
-const out = {};
-for (const path of process.argv.slice(2)) {
+async function streamFile(path) {
+  const reader = new McapStreamReader({ decompressHandlers: await loadDecompressHandlers(), validateCrcs: true });
+  reader.append(await readFile(path));
+  const channels = new Map();
+  const topics = {};
+  let messages = 0;
+  let error = null;
   try {
-    out[path] = await decodeFile(path);
+    for (let rec = reader.nextRecord(); rec !== undefined; rec = reader.nextRecord()) {
+      if (rec.type === "Channel") {
+        channels.set(rec.id, rec.topic);
+        topics[rec.topic] ??= 0;
+      } else if (rec.type === "Message") {
+        topics[channels.get(rec.channelId)] += 1;
+        messages += 1;
+      }
+    }
+  } catch (err) {
+    error = err.message;
+  }
+  return { messages, topics, done: reader.done(), error };
+}
+
+const args = process.argv.slice(2);
+const stream = args[0] === "--stream";
+const out = {};
+for (const path of stream ? args.slice(1) : args) {
+  try {
+    out[path] = stream ? await streamFile(path) : await decodeFile(path);
   } catch (err) {
     out[path] = { open_error: err.message };
   }

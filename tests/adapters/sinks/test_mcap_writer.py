@@ -21,9 +21,9 @@ from mcap.records import Message  # noqa: E402
 from mcap.stream_reader import StreamReader  # noqa: E402
 
 
-def new_writer(buf, compression="zstd", chunk_bytes=4096):
+def new_writer(buf, compression="zstd", chunk_bytes=4096, chunk_ns=0):
     w = McapFileWriter(
-        buf, profile="test", library="lib", compression=compression, chunk_bytes=chunk_bytes
+        buf, profile="test", library="lib", compression=compression, chunk_bytes=chunk_bytes, chunk_ns=chunk_ns
     )
     w.start()
     sid = w.add_schema("S", "jsonschema", b"{}")
@@ -131,3 +131,38 @@ def test_finish_recovers_from_a_torn_write():
 def test_unknown_compression_is_rejected():
     with pytest.raises(ValueError, match="compression"):
         McapFileWriter(io.BytesIO(), profile="", library="", compression="gzip")
+
+
+@pytest.mark.parametrize("step", [1, 7, 1000])
+def test_chunks_bounded_in_time_and_written_as_each_slot_ends(step):
+    """chunk_ns: no chunk spans a multiple of chunk_ns of log time, whatever the size of the
+    writes; a slot's chunk is on disk once the first message of the next slot arrives."""
+    buf = io.BytesIO()
+    w, (c0, c1, _) = new_writer(buf, "zstd", chunk_bytes=1 << 20, chunk_ns=250)
+    t = np.arange(0, 1000, 4, dtype=np.int64)  # 250 messages per channel over 0..996 ns
+    for lo in range(0, len(t), step):
+        part = t[lo:lo + step]
+        w.add_batches([MessageBatch(c0, part, [b"a" * 30] * len(part)), MessageBatch(c1, part, [b"b" * 5] * len(part))])
+        written = read_stream_chunks(buf.getvalue())
+        # every message of every slot that has ended is already in a complete chunk on "disk"
+        assert written == 2 * int(np.sum(t < (int(part[-1]) // 250) * 250))
+    w.finish()
+    _, _, summary = read_back(buf.getvalue())
+    spans = [(c.message_start_time // 250, c.message_end_time // 250) for c in summary.chunk_indexes]
+    assert all(a == b for a, b in spans) and sorted({a for a, _ in spans}) == [0, 1, 2, 3]
+    assert summary.statistics.message_count == 500
+
+
+def read_stream_chunks(data: bytes) -> int:
+    """Messages in the complete chunks at the start of ``data`` (a file being written)."""
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    n = 0
+    try:
+        for rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+            n += isinstance(rec, Message)
+    except EndOfFile:
+        pass
+    return n
