@@ -140,6 +140,8 @@ SINKS: dict[str, tuple[str, str, str]] = {
     ".csv": ("agisim_replay.adapters.sinks.csv_out:CsvSink", "", "CSV, one row per IMU sample"),
     ".npz": ("agisim_replay.adapters.sinks.npz_out:NpzSink", "", "NumPy .npz of every column"),
     "null:": ("agisim_replay.adapters.sinks.null:NullSink", "", "discard (benchmarks)"),
+    "foxglove+ws:": ("agisim_replay.adapters.sinks.foxglove_ws:FoxgloveWsSink", "foxglove-sdk",
+                     "live view in the Foxglove app (WebSocket server, 127.0.0.1:8765 by default)"),
     ".mcap": ("agisim_replay.adapters.sinks.mcap_out:McapSink", "mcap",
               "MCAP for ROS 2 / Foxglove (?profile=ros2|foxglove)"),
     ".tlog": ("agisim_replay.adapters.sinks.mavlink_out:MavlinkSink", "pymavlink",

@@ -58,8 +58,13 @@ class MapFrame:
         self.C_e_map = P_NED_ENU @ C_n_e(np.array(lat0_rad), np.array(lon0_rad)).T
 
     def position(self, lat_rad: Array, lon_rad: Array, h_m: Array) -> Array:
-        """Positions (N, 3) m in map axes (east, north, up from the anchor)."""
-        return (geodetic_to_ecef(lat_rad, lon_rad, h_m) - self.r0_e) @ self.C_e_map.T
+        """Positions (N, 3) m in map axes (east, north, up from the anchor).
+
+        Written out element by element, not as an (N, 3) @ (3, 3) product: BLAS picks kernels
+        by N that round differently, and a row must not depend on how the stream was cut."""
+        d = geodetic_to_ecef(lat_rad, lon_rad, h_m) - self.r0_e
+        C = self.C_e_map
+        return d[:, 0:1] * C[:, 0] + d[:, 1:2] * C[:, 1] + d[:, 2:3] * C[:, 2]
 
     def orientation(self, lat_rad: Array, lon_rad: Array, C_b_n: Array) -> Array:
         """FRD-body -> NED DCMs at (lat, lon) -> FLU-body -> map DCMs (N, 3, 3)."""

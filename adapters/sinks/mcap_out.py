@@ -35,29 +35,12 @@ import numpy as np
 
 from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
-from agisim_replay.records import ImuChunk, RunInfo, concat_chunks
+from agisim_replay.records import ImuChunk, RunInfo
 
-from .mcap_topics import (
-    Derived,
-    StreamState,
-    Topic,
-    foxglove_proto_topics,
-    foxglove_topics,
-    ros2_topics,
-)
+from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks
 from .mcap_writer import McapFileWriter, MessageBatch
 
-PROFILES = ("ros2", "foxglove")
 COMPRESSIONS = ("zstd", "lz4", "none")
-RATE_DEFAULTS = {
-    "truth_rate_hz": 50.0,
-    "odom_rate_hz": 50.0,
-    "tf_rate_hz": 50.0,
-    "fix_rate_hz": 10.0,
-    "joint_state_rate_hz": 50.0,
-}
-#: Samples encoded per block (bounds memory for arbitrarily large chunks).
-BLOCK_SAMPLES = 8192
 
 
 def _as_bool(key: str, value: Any) -> bool:
@@ -69,16 +52,6 @@ def _as_bool(key: str, value: Any) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     raise UsageError(f"mcap option {key}={value!r} must be true or false")
-
-
-def _as_rate(key: str, value: Any) -> float:
-    try:
-        rate = float(value)
-    except (TypeError, ValueError):
-        raise UsageError(f"mcap option {key}={value!r} must be a rate in Hz (0 disables)") from None
-    if not np.isfinite(rate) or rate < 0:
-        raise UsageError(f"mcap option {key}={value!r} must be a finite rate >= 0 Hz")
-    return rate
 
 
 def _json_default(obj: Any) -> Any:
@@ -120,30 +93,6 @@ def portable_config(config: dict[str, Any] | None) -> dict[str, Any]:
     return out
 
 
-class _Decimator:
-    """Selects samples for a topic published at ``rate_hz``: the first sample in each
-    ``1/rate`` slot of the absolute stream clock (so chunking does not change the choice)."""
-
-    def __init__(self, rate_hz: float | None, imu_rate_hz: float) -> None:
-        self.all = rate_hz is None or rate_hz >= imu_rate_hz * (1.0 - 1e-9)
-        self.off = rate_hz == 0
-        self.period_ns = 0 if self.all or self.off else int(round(1e9 / float(rate_hz)))  # type: ignore[arg-type]
-        self.last_slot: int | None = None
-
-    def select(self, t_ns: np.ndarray) -> np.ndarray:
-        n = t_ns.shape[0]
-        if self.off or n == 0:
-            return np.zeros(0, dtype=np.int64)
-        if self.all:
-            return np.arange(n)
-        slot = np.floor_divide(t_ns, self.period_ns)
-        prev = np.empty_like(slot)
-        prev[1:] = slot[:-1]
-        prev[0] = slot[0] - 1 if self.last_slot is None else self.last_slot
-        self.last_slot = int(slot[-1])
-        return np.nonzero(slot != prev)[0]
-
-
 class McapSink(ImuSink):
     """Writes ``.mcap`` files (see the module docstring for options, topics and frames)."""
 
@@ -164,14 +113,9 @@ class McapSink(ImuSink):
             raise UsageError(f"unknown mcap option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         self.path = path
         self.partial = path + ".partial"
-        self.profile = str(merged.get("profile", "ros2")).lower()
-        if self.profile not in PROFILES:
-            raise UsageError(f"mcap profile {self.profile!r} is not one of {', '.join(PROFILES)}")
-        self.foxglove_encoding = str(merged.get("foxglove_encoding", "json")).lower()
-        if self.foxglove_encoding not in ("json", "protobuf"):
-            raise UsageError(f"mcap foxglove_encoding {self.foxglove_encoding!r} is not json or protobuf")
-        if "foxglove_encoding" in merged and self.profile != "foxglove":
-            raise UsageError("mcap option foxglove_encoding applies to profile=foxglove only")
+        self.options = ProfileOptions.parse(merged, "mcap")
+        self.profile, self.foxglove_encoding, self.rates = (
+            self.options.profile, self.options.foxglove_encoding, self.options.rates)
         self.compression = str(merged.get("compression", "zstd")).lower()
         if self.compression not in COMPRESSIONS:
             raise UsageError(f"mcap compression {self.compression!r} is not one of {', '.join(COMPRESSIONS)}")
@@ -187,17 +131,17 @@ class McapSink(ImuSink):
             raise UsageError(f"mcap option chunk_s={merged['chunk_s']!r} must be a number of seconds") from None
         if not (np.isfinite(self.chunk_s) and self.chunk_s >= 0):
             raise UsageError("mcap option chunk_s must be a finite number of seconds >= 0 (0: no time bound)")
-        self.rates = {k: _as_rate(k, merged.get(k, v)) for k, v in RATE_DEFAULTS.items()}
         self.overwrite = _as_bool("overwrite", merged.get("overwrite", False))
         self.quiet = _as_bool("quiet", merged.get("quiet", False))
         self._file: Any = None
         self._writer: McapFileWriter | None = None
-        self._topics: list[tuple[Topic, int, _Decimator]] = []
-        self._state = StreamState()
+        self._set: TopicSet | None = None
+        self._channels: list[int] = []  # channel id of each topic of the set
         self._info: RunInfo | None = None
         self._samples = 0
-        self._held: list[ImuChunk] = []  # pieces not encoded yet (see write)
-        self._held_n = 0
+        ns = int(round(self.chunk_s * 1e9))
+        # pieces not encoded yet (see write): held until the stream enters the next chunk slot
+        self._held = PieceBuffer(lambda t0, t1: not ns or t0 // ns != t1 // ns)
         self._t_first: int | None = None
         self._t_last: int | None = None
 
@@ -231,12 +175,7 @@ class McapSink(ImuSink):
 
     def _start(self, info: RunInfo) -> None:
         self._info = info
-        if self.profile == "ros2":
-            topics = ros2_topics(info)
-        elif self.foxglove_encoding == "protobuf":
-            topics = foxglove_proto_topics(info)
-        else:
-            topics = foxglove_topics(info)
+        self._set = TopicSet(info, self.options)
         w = McapFileWriter(
             self._file,
             profile="ros2" if self.profile == "ros2" else "",
@@ -250,18 +189,14 @@ class McapSink(ImuSink):
         self._writer = w
         try:
             w.start()
-            for topic in topics:
-                rate = None if topic.rate_option is None else self.rates[topic.rate_option]
-                if rate == 0:
-                    continue
+            for topic, _dec in self._set.topics:
                 data = topic.schema_text
                 data = data.encode("utf-8") if isinstance(data, str) else data
                 sid = w.add_schema(topic.schema_name, topic.schema_encoding, data)
                 # the ros2 profile requires offered_qos_profiles; "[]" (no recorded offers)
                 # makes `ros2 bag play` publish with its default QoS on every distro
                 meta = {"offered_qos_profiles": "[]"} if self.profile == "ros2" else {}
-                cid = w.add_channel(topic.topic, topic.message_encoding, sid, meta)
-                self._topics.append((topic, cid, _Decimator(rate, info.imu_rate_hz)))
+                self._channels.append(w.add_channel(topic.topic, topic.message_encoding, sid, meta))
             source = dict(info.source or {})
             config = portable_config(info.config)
             w.add_metadata(
@@ -306,59 +241,25 @@ class McapSink(ImuSink):
         t_min = int(chunk.t0_ns) + int(round(float(np.min(chunk.t_s)) * 1e9))
         if t_min < 0:
             raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {t_min}")
-        if self._held and chunk.segment != self._held[0].segment:
-            self._release()
-        self._held.append(chunk)
-        self._held_n += len(chunk)
-        if self._held_due(chunk):
-            self._release()
+        self._encode(self._held.add(chunk))
 
-    def _held_due(self, last: ImuChunk) -> bool:
-        ns = int(round(self.chunk_s * 1e9))
-        if not ns or self._held_n >= BLOCK_SAMPLES:
-            return True
-        first = self._held[0]
-        t_first = int(first.t0_ns) + int(round(float(first.t_s[0]) * 1e9))
-        t_last = int(last.t0_ns) + int(round(float(last.t_s[-1]) * 1e9))
-        return t_first // ns != t_last // ns
-
-    def _release(self) -> None:
-        """Encode and write the held pieces (in blocks of at most BLOCK_SAMPLES)."""
-        held, self._held, self._held_n = self._held, [], 0
-        if not held:
-            return
-        chunk = held[0] if len(held) == 1 else concat_chunks(held)
-        n = len(chunk)
+    def _encode(self, chunks: list[ImuChunk]) -> None:
         try:
-            for start in range(0, n, BLOCK_SAMPLES):
-                block = chunk if n <= BLOCK_SAMPLES else chunk.take(slice(start, min(n, start + BLOCK_SAMPLES)))
-                self._write_block(block)
+            for chunk in chunks:
+                for block in blocks(chunk):
+                    self._write_block(block)
         except OSError as err:
             raise SinkError(f"cannot write {self.path}: {err.strerror or err}") from err
 
     def _write_block(self, block: ImuChunk) -> None:
-        assert self._writer is not None
-        d = Derived(block, self._info, self._state)
-        t_ns = d.t_ns
-        batches: list[MessageBatch] = []
-        sampled: list[tuple[int, np.ndarray, np.ndarray]] = []
-        for topic, cid, dec in self._topics:
-            sel = dec.select(t_ns)  # advances the decimation state in any case
-            if topic.select is not None:
-                rows = topic.select(d)
-                if rows is not None:
-                    sel = rows
-            if sel.shape[0] == 0:
-                continue
-            if topic.fixed:
-                sampled.append((cid, sel, topic.encode(d, sel)))
-            else:
-                batches.append(MessageBatch(cid, t_ns[sel], topic.encode(d, sel)))
-        d.remember()
+        assert self._writer is not None and self._set is not None
+        enc = self._set.encode(block)
+        cid = self._channels
         # one stretch of time in two adds: close chunks only once both are in (time order)
-        self._writer.add_sampled(t_ns, sampled, defer=True)
-        self._writer.add_batches(batches, defer=True)
+        self._writer.add_sampled(enc.t_ns, [(cid[i], rows, rec) for i, rows, rec in enc.fixed], defer=True)
+        self._writer.add_batches([MessageBatch(cid[i], t, p) for i, t, p in enc.other], defer=True)
         self._writer.maybe_flush()
+        t_ns = enc.t_ns
         self._samples += len(block)
         if len(block):
             self._t_first = int(t_ns[0]) if self._t_first is None else self._t_first
@@ -387,7 +288,8 @@ class McapSink(ImuSink):
             self._discard()
             return None
         try:
-            self._release()  # the held pieces (cannot write them: a SinkError, nothing kept)
+            held = self._held.drain()  # the held pieces (cannot write them: a SinkError, nothing kept)
+            self._encode([held] if held is not None else [])
         except SinkError:
             self._discard()
             raise
@@ -412,7 +314,7 @@ class McapSink(ImuSink):
         except OSError as err:
             self._discard()
             raise SinkError(f"cannot finish {self.path}: {err.strerror or err}") from err
-        what = f"{self._samples} IMU samples, {span:.1f} s, {len(self._topics)} topics"
+        what = f"{self._samples} IMU samples, {span:.1f} s, {len(self._channels)} topics"
         if status == "interrupted":
             return f"interrupted: {self.path} is a finished MCAP file of what was written ({what})"
         return f"wrote {self.path} ({what})"

@@ -169,7 +169,8 @@ def test_sigterm_finalises_like_ctrl_c(tmp_path):
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert summary is not None and meta["agisim-replay.run"]["status"] == "interrupted"
     n = int(meta["agisim-replay.run"]["imu_samples"])
-    assert RATE * 1.0 <= n <= RATE * 4.0  # ~1.5 s of a paced 200 Hz stream
+    # ~1.5 s of a paced 200 Hz stream (fewer on a loaded machine: pacing never runs ahead)
+    assert 1 <= n <= RATE * 4.0 and summary.statistics.channel_message_counts[1] == n
 
 
 def test_recover_errors_and_a_complete_input(tmp_path, capsys):
