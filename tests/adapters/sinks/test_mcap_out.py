@@ -438,11 +438,14 @@ def test_platform_odom_angular_rate_is_backward_difference(turn_file):
         np.testing.assert_allclose(vec(m.twist.twist.angular), FLIP @ w, atol=1e-4)
 
 
-def test_chunking_does_not_change_messages(tmp_path):
+@pytest.mark.parametrize("piece_s", [0.13, 0.011])
+def test_chunking_does_not_change_messages(tmp_path, piece_s):
+    """Messages are independent of how the stream is cut, bit for bit (chunk_s=0: the sink
+    encodes every piece as it comes, so pieces of 2 samples are encoded on their own)."""
     chunk, info = make_run("turn", duration_s=1.0, rate_hz=200.0)
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    write_file(a, chunk, info, chunk_s=1.0)
-    write_file(b, chunk, info, chunk_s=0.13)
+    write_file(a, chunk, info, {"chunk_s": 0}, chunk_s=1.0)
+    write_file(b, chunk, info, {"chunk_s": 0}, chunk_s=piece_s)
     ra, rb = read_raw(a), read_raw(b)
     assert ra.keys() == rb.keys()
     for topic in ra:
