@@ -12,6 +12,7 @@ message to the same numbers, bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -74,6 +75,12 @@ class _Acc:
         elif isinstance(v, bytes | bytearray | list | tuple):
             for x in v:
                 self.walk(x, f"{path}[]")
+        elif hasattr(v, "dtype") and hasattr(v, "tolist"):  # numpy arrays and scalars (rosbags)
+            self.walk(v.tolist(), path)
+        elif dataclasses.is_dataclass(v):  # rosbags message; ROS constants are UPPER_CASE, fields not
+            for f in dataclasses.fields(v):
+                if f.name != "__msgtype__" and not f.name.isupper():
+                    self.walk(getattr(v, f.name), f"{path}.{f.name}" if path else f.name)
         elif isinstance(v, dict):
             for k, x in v.items():
                 self.walk(x, f"{path}.{k}" if path else k)
@@ -154,6 +161,29 @@ def python_digest(path: Path) -> dict[str, Any]:
         "metadata": metadata,
         "topics": topics,
     }
+
+
+def rosbags_digest(path: Path) -> dict[str, Any]:
+    """Per-topic digest (counts, log times, fields) of any bag rosbags reads (rosbag1, rosbag2
+    sqlite3/mcap), decoded with the message definitions the bag itself carries."""
+    from rosbags.highlevel import AnyReader
+
+    topics: dict[str, Any] = {}
+    accs: dict[str, _Acc] = {}
+    with AnyReader([Path(path)]) as reader:
+        for conn in reader.connections:
+            topics[conn.topic] = {"schema": conn.msgtype, "count": 0, "log_time_sum": 0}
+            accs[conn.topic] = _Acc()
+        for conn, t, raw in reader.messages():
+            topics[conn.topic]["count"] += 1
+            topics[conn.topic]["log_time_sum"] += t
+            accs[conn.topic].walk(reader.deserialize(raw, conn.msgtype), "")
+    for topic, t in topics.items():
+        acc = accs[topic]
+        t["log_time_sum"] = str(t["log_time_sum"])
+        t["fields"] = {p: {"n": n, "bits": format(b, "x"), "sum": s} for p, (n, b, s) in acc.fields.items()}
+        t["strings"] = {p: sorted(s) for p, s in acc.strings.items()}
+    return {"topics": topics}
 
 
 def compare(js: dict[str, Any], py: dict[str, Any]) -> list[str]:
