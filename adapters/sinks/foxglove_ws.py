@@ -34,7 +34,7 @@ from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
 from ._options import as_bool, as_nonnegative_float
-from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks
+from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks, is_live
 
 log = logging.getLogger("agisim_replay")
 DEFAULT_PORT = 8765
@@ -154,10 +154,7 @@ class FoxgloveWsSink(ImuSink):
         except BaseException:
             self._stop()
             raise
-        cfg = info.config or {}
-        paced = cfg.get("realtime") or cfg.get("speed") or any(
-            str(t).startswith("sitl+") for t in cfg.get("outputs", []))
-        if not paced:
+        if not is_live(info.config):
             log.warning("%s: the run is not paced (add --realtime to watch it as it flies)", self.url)
         log.info("live view on %s (Foxglove: Open connection -> Foxglove WebSocket)", self.url)
         if self.wait_client_s > 0:

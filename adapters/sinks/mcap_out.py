@@ -12,9 +12,10 @@ options. Options (docs/mcap.md has the topics and frames):
 ``joint_state_rate_hz`` /gimbal/joint_states (50)     -- 0 disables a topic; /imu/data and
                        /imu/increments always carry every IMU sample
 ``chunk_bytes``        uncompressed MCAP chunk size (default 1 MiB)
-``chunk_s``            longest stretch of log time in one chunk (default 1 s; 0: size only):
-                       a killed run keeps every chunk closed before, ``agisim-replay recover``
-                       rebuilds the file; paced runs (--realtime/--speed) also fsync each chunk
+``chunk_s``            longest stretch of log time in one chunk (0: bounded by size only); default
+                       1 s in live runs (--realtime, --speed, a SITL bridge), else 0. A killed run
+                       keeps every chunk closed before (``agisim-replay recover`` rebuilds the
+                       file); live runs also fsync each chunk (a power loss keeps them too)
 ``overwrite``, ``quiet`` (from the command line)
 
 Log and header times are the stream clock (``chunk.time_ns()``), never the wall clock; a
@@ -37,7 +38,7 @@ from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks
+from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks, is_live
 from .mcap_writer import McapFileWriter, MessageBatch
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -125,12 +126,14 @@ class McapSink(ImuSink):
             raise UsageError(f"mcap option chunk_bytes={merged['chunk_bytes']!r} must be an integer") from None
         if self.chunk_bytes < 1024:
             raise UsageError("mcap option chunk_bytes must be at least 1024")
-        try:
-            self.chunk_s = float(merged.get("chunk_s", 1.0))
-        except (TypeError, ValueError):
-            raise UsageError(f"mcap option chunk_s={merged['chunk_s']!r} must be a number of seconds") from None
-        if not (np.isfinite(self.chunk_s) and self.chunk_s >= 0):
-            raise UsageError("mcap option chunk_s must be a finite number of seconds >= 0 (0: no time bound)")
+        self.chunk_s: float | None = None  # None: by the run (1 s when live, else 0), set in open()
+        if "chunk_s" in merged:
+            try:
+                self.chunk_s = float(merged["chunk_s"])
+            except (TypeError, ValueError):
+                raise UsageError(f"mcap option chunk_s={merged['chunk_s']!r} must be a number of seconds") from None
+            if not (np.isfinite(self.chunk_s) and self.chunk_s >= 0):
+                raise UsageError("mcap option chunk_s must be a finite number of seconds >= 0 (0: no time bound)")
         self.overwrite = _as_bool("overwrite", merged.get("overwrite", False))
         self.quiet = _as_bool("quiet", merged.get("quiet", False))
         self._file: Any = None
@@ -139,9 +142,8 @@ class McapSink(ImuSink):
         self._channels: list[int] = []  # channel id of each topic of the set
         self._info: RunInfo | None = None
         self._samples = 0
-        ns = int(round(self.chunk_s * 1e9))
         # pieces not encoded yet (see write): held until the stream enters the next chunk slot
-        self._held = PieceBuffer(lambda t0, t1: not ns or t0 // ns != t1 // ns)
+        self._held = PieceBuffer(self._slot_ended)
         self._t_first: int | None = None
         self._t_last: int | None = None
 
@@ -173,8 +175,15 @@ class McapSink(ImuSink):
             self._discard()
             raise
 
+    def _slot_ended(self, t0_ns: int, t1_ns: int) -> bool:
+        ns = int(round((self.chunk_s or 0.0) * 1e9))
+        return not ns or t0_ns // ns != t1_ns // ns
+
     def _start(self, info: RunInfo) -> None:
         self._info = info
+        live = is_live(info.config)
+        if self.chunk_s is None:
+            self.chunk_s = 1.0 if live else 0.0
         self._set = TopicSet(info, self.options)
         w = McapFileWriter(
             self._file,
@@ -183,8 +192,7 @@ class McapSink(ImuSink):
             compression=self.compression,
             chunk_bytes=self.chunk_bytes,
             chunk_ns=int(round(self.chunk_s * 1e9)),
-            # a paced run is a live one (SITL, a flight): survive a power loss, not only a kill
-            sync=bool((info.config or {}).get("realtime") or (info.config or {}).get("speed")),
+            sync=live,  # a live run cannot be run again: survive a power loss, not only a kill
         )
         self._writer = w
         try:

@@ -36,6 +36,14 @@ BLOCK_SAMPLES = 8192
 Array = np.ndarray
 
 
+def is_live(config: dict[str, Any] | None) -> bool:
+    """Whether a run goes at the pace of the world: ``--realtime``/``--speed``, or a SITL bridge
+    whose autopilot sets the pace (lockstep). Its outputs are watched, and cannot be rerun."""
+    cfg = config or {}
+    return bool(cfg.get("realtime") or cfg.get("speed")
+                or any(str(t).startswith("sitl+") for t in cfg.get("outputs") or []))
+
+
 @dataclass(frozen=True)
 class ProfileOptions:
     """Message profile (``ros2``/``foxglove``), Foxglove encoding and the topic rates (Hz)."""

@@ -439,24 +439,33 @@ class McapFileWriter:
         offs = np.concatenate(p.offset)
         total = int(data_all.shape[0])
         if ltime.shape[0] > 1 and bool(np.any(ltime[1:] < ltime[:-1])):
-            # several adds of one stretch of time (sampled topics, then the others): merge them
-            # into log-time order (stable: ties keep the order they were added in)
+            # several adds of one stretch of time (sampled topics, then the few others): merge
+            # them into log-time order (stable: ties keep the order they were added in), moving
+            # the bytes in runs of messages that stay consecutive
             order = np.argsort(ltime, kind="stable")
-            size = np.diff(np.append(offs, total))[order]
-            new_offs = np.concatenate(([0], np.cumsum(size)[:-1]))
-            data_all = data_all[np.repeat(offs[order] - new_offs, size) + np.arange(total)]
-            chan, ltime, offs = chan[order], ltime[order], new_offs
+            size = np.diff(np.append(offs, total))
+            brk = np.concatenate(([0], np.nonzero(np.diff(order) != 1)[0] + 1, [len(order)]))
+            data_all = np.concatenate([data_all[offs[order[a]]:offs[order[b - 1]] + size[order[b - 1]]]
+                                       for a, b in zip(brk[:-1].tolist(), brk[1:].tolist(), strict=True)])
+            offs = np.concatenate(([0], np.cumsum(size[order])[:-1]))
+            chan, ltime = chan[order], ltime[order]
         keep = len(offs)  # messages written now: [0, keep)
-        cut_list = [np.searchsorted(offs, np.arange(self._chunk_bytes, total, self._chunk_bytes))]
         if self._chunk_ns:
+            # a chunk per time slot; a slot larger than chunk_bytes is cut every chunk_bytes
+            # counted from the slot's first message
             slot = np.floor_divide(ltime, self._chunk_ns)
-            cut_list.append(np.nonzero(slot[1:] != slot[:-1])[0] + 1)
+            first = np.concatenate(([0], np.nonzero(slot[1:] != slot[:-1])[0] + 1))
+            base = offs[first][np.cumsum(np.isin(np.arange(len(offs)), first)) - 1]
+            piece = slot * (total // self._chunk_bytes + 2) + (offs - base) // self._chunk_bytes
+            cut_list = [np.nonzero(piece[1:] != piece[:-1])[0] + 1]
             if not final:
                 keep = int(np.searchsorted(slot, slot[-1]))  # first message of the last slot
                 if keep == 0:  # one slot so far: wait for its end, unless it outgrew chunk_bytes
                     if total < self._chunk_bytes:
                         return
                     keep = len(offs)
+        else:
+            cut_list = [np.searchsorted(offs, np.arange(self._chunk_bytes, total, self._chunk_bytes))]
         cuts = np.unique(np.concatenate(cut_list))
         bounds = [0, *[int(c) for c in cuts if 0 < c < keep], keep]
         end = int(offs[keep]) if keep < len(offs) else total
@@ -505,12 +514,17 @@ class McapFileWriter:
         idx_parts: list[bytes] = []
         idx_offsets: dict[int, int] = {}
         pos = chunk_start + len(chunk)
-        for cid in np.unique(chan).tolist():
-            sel = chan == cid
-            entries = np.empty((int(sel.sum()), 2), dtype="<u8")
-            entries[:, 0] = ltime[sel]
-            entries[:, 1] = offs[sel]
-            rec = _record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, entries.nbytes) + entries.tobytes())
+        # one message index per channel (channels in increasing id, entries in chunk order)
+        order = np.argsort(chan, kind="stable")
+        entries = np.empty((len(order), 2), dtype="<u8")
+        entries[:, 0] = ltime[order]
+        entries[:, 1] = offs[order]
+        ch_sorted = chan[order]
+        starts = np.concatenate(([0], np.nonzero(ch_sorted[1:] != ch_sorted[:-1])[0] + 1))
+        ends = np.append(starts[1:], len(order))
+        for cid, a, b in zip(ch_sorted[starts].tolist(), starts.tolist(), ends.tolist(), strict=True):
+            block = entries[a:b]
+            rec = _record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, block.nbytes) + block.tobytes())
             idx_offsets[cid] = pos
             pos += len(rec)
             idx_parts.append(rec)
