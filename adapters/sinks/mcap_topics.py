@@ -418,32 +418,16 @@ def ros2_topics(info: Any) -> list[Topic]:
     def perr_enc(d: Derived, sel: Array) -> Array:
         return perr.encode(len(sel), {"stamp": d.t_ns[sel], "angle": d.extra("pointing_error_rad", sel)}, H)
 
-    urdf = ros_string(_urdf_text(info))
-
-    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
-        return [urdf] * len(sel)
+    urdf_enc = _constant(ros_string(_urdf_text(info)))
 
     def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
         return Topic(topic, schema, "ros2msg", ros2msg_text(schema), "cdr", rate, enc, True)
 
-    topics = [
-        t("/imu/data", "sensor_msgs/msg/Imu", None, imu_enc("meas")),
-        t("/imu/increments", "agisim_msgs/msg/ImuIncrements", None, inc_enc),
-        t("/imu/truth", "sensor_msgs/msg/Imu", "truth_rate_hz", imu_enc("true")),
-        t("/platform/fix", "sensor_msgs/msg/NavSatFix", "fix_rate_hz", fix_enc),
-        t("/platform/odom", "nav_msgs/msg/Odometry", "odom_rate_hz", odom_enc("platform")),
-        t("/imu/odom", "nav_msgs/msg/Odometry", "odom_rate_hz", odom_enc("imu")),
-        t("/tf", "tf2_msgs/msg/TFMessage", "tf_rate_hz", tf_enc),
-        t("/gimbal/joint_states", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_enc(None)),
-        replace(t("/robot_description", "std_msgs/msg/String", None, urdf_enc), fixed=False, select=_first_row_once),
-    ]
-    if _has(info, "gnss_valid"):  # the virtual receiver (--gnss)
-        topics.append(replace(t("/gnss/fix", "sensor_msgs/msg/NavSatFix", None, gnss_enc), select=_gnss_rows))
-    if _has(info, "gimbal_cmd_rad"):  # pointing / stabilising profiles: commanded beside actual angles
-        topics.append(t("/gimbal/command", "sensor_msgs/msg/JointState", "joint_state_rate_hz", js_enc("gimbal_cmd_rad")))
-    if _has(info, "pointing_error_rad"):
-        topics.append(t("/gimbal/pointing_error", "agisim_msgs/msg/PointingError", "joint_state_rate_hz", perr_enc))
-    return topics
+    encoders = {"imu:meas": imu_enc("meas"), "imu:true": imu_enc("true"), "inc": inc_enc, "fix": fix_enc,
+                "gnss": gnss_enc, "odom:platform": odom_enc("platform"), "odom:imu": odom_enc("imu"), "tf": tf_enc,
+                "gimbal:actual": js_enc(None), "gimbal:cmd": js_enc("gimbal_cmd_rad"), "perr": perr_enc,
+                "urdf": urdf_enc}
+    return _topic_list(info, 0, t, encoders)
 
 
 # ====================================================================== Foxglove (JSON)
@@ -548,13 +532,11 @@ def foxglove_topics(info: Any) -> list[Topic]:
 
     urdf = json.dumps({"data": _urdf_text(info)}, separators=(",", ":")).encode()
 
-    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
-        return [urdf] * len(sel)
-
     def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
         return Topic(topic, schema, "jsonschema", json_schema_text(_SCHEMA_FILES[schema] + ".json"), "json", rate, enc)
 
-    return _foxglove_list(info, t, imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc, perr_enc, urdf_enc)
+    return _topic_list(info, 1, t, _foxglove_encoders(imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc,
+                                                      perr_enc, urdf))
 
 
 #: schema name -> file under schemas/ (without the .json / .proto suffix)
@@ -568,27 +550,65 @@ _SCHEMA_FILES = {
     "agisim.RobotDescription": "agisim/RobotDescription",
 }
 
+#: The topics of both profiles: (topic, ros2 schema, foxglove schema, rate option, encoder,
+#: the RunInfo.extra_fields column the topic needs). None: not in that profile / always there.
+TOPIC_TABLE: tuple[tuple[str, str | None, str | None, str | None, str, str | None], ...] = (
+    ("/imu/data", "sensor_msgs/msg/Imu", "agisim.Imu", None, "imu:meas", None),
+    ("/imu/increments", "agisim_msgs/msg/ImuIncrements", None, None, "inc", None),
+    ("/imu/truth", "sensor_msgs/msg/Imu", "agisim.Imu", "truth_rate_hz", "imu:true", None),
+    ("/platform/fix", "sensor_msgs/msg/NavSatFix", "foxglove.LocationFix", "fix_rate_hz", "fix", None),
+    ("/platform/odom", "nav_msgs/msg/Odometry", None, "odom_rate_hz", "odom:platform", None),
+    ("/imu/odom", "nav_msgs/msg/Odometry", None, "odom_rate_hz", "odom:imu", None),
+    ("/platform/pose", None, "foxglove.PoseInFrame", "odom_rate_hz", "pose:platform", None),
+    ("/imu/pose", None, "foxglove.PoseInFrame", "odom_rate_hz", "pose:imu", None),
+    ("/tf", "tf2_msgs/msg/TFMessage", "foxglove.FrameTransforms", "tf_rate_hz", "tf", None),
+    ("/gimbal/joint_states", "sensor_msgs/msg/JointState", None, "joint_state_rate_hz", "gimbal:actual", None),
+    ("/gimbal/angles", None, "agisim.GimbalAngles", "joint_state_rate_hz", "gimbal:actual", None),
+    ("/robot_description", "std_msgs/msg/String", "agisim.RobotDescription", None, "urdf", None),
+    # the virtual receiver (--gnss); pointing / stabilising profiles: command, pointing error
+    ("/gnss/fix", "sensor_msgs/msg/NavSatFix", "foxglove.LocationFix", None, "gnss", "gnss_valid"),
+    ("/gimbal/command", "sensor_msgs/msg/JointState", "agisim.GimbalAngles", "joint_state_rate_hz", "gimbal:cmd",
+     "gimbal_cmd_rad"),
+    ("/gimbal/pointing_error", "agisim_msgs/msg/PointingError", "agisim.PointingError", "joint_state_rate_hz",
+     "perr", "pointing_error_rad"),
+)
+#: rows chosen by a topic's own rule instead of its rate (see Topic.select)
+_SELECT = {"urdf": _first_row_once, "gnss": _gnss_rows}
 
-def _foxglove_list(info: Any, t: Callable[..., Topic], imu_enc: Any, fix_enc: Any, gnss_enc: Any, pose_enc: Any,
-                   tf_enc: Any, gim_enc: Any, perr_enc: Any, urdf_enc: Any) -> list[Topic]:
-    """The foxglove profile's topics (one list for both encodings; ``t`` makes a Topic)."""
-    topics = [
-        t("/imu/data", "agisim.Imu", None, imu_enc("meas")),
-        t("/imu/truth", "agisim.Imu", "truth_rate_hz", imu_enc("true")),
-        t("/platform/fix", "foxglove.LocationFix", "fix_rate_hz", fix_enc),
-        t("/platform/pose", "foxglove.PoseInFrame", "odom_rate_hz", pose_enc("platform")),
-        t("/imu/pose", "foxglove.PoseInFrame", "odom_rate_hz", pose_enc("imu")),
-        t("/tf", "foxglove.FrameTransforms", "tf_rate_hz", tf_enc),
-        t("/gimbal/angles", "agisim.GimbalAngles", "joint_state_rate_hz", gim_enc(None)),
-        replace(t("/robot_description", "agisim.RobotDescription", None, urdf_enc), select=_first_row_once),
-    ]
-    if _has(info, "gnss_valid"):
-        topics.append(replace(t("/gnss/fix", "foxglove.LocationFix", None, gnss_enc), select=_gnss_rows))
-    if _has(info, "gimbal_cmd_rad"):
-        topics.append(t("/gimbal/command", "agisim.GimbalAngles", "joint_state_rate_hz", gim_enc("gimbal_cmd_rad")))
-    if _has(info, "pointing_error_rad"):
-        topics.append(t("/gimbal/pointing_error", "agisim.PointingError", "joint_state_rate_hz", perr_enc))
-    return topics
+
+def _constant(payload: bytes) -> Callable[[Derived, Array], list[bytes]]:
+    """An encoder that writes the same message at every selected row."""
+
+    def enc(d: Derived, sel: Array) -> list[bytes]:
+        return [payload] * len(sel)
+
+    return enc
+
+
+def _foxglove_encoders(imu_enc: Any, fix_enc: Any, gnss_enc: Any, pose_enc: Any, tf_enc: Any, gim_enc: Any,
+                       perr_enc: Any, urdf: bytes) -> dict[str, Any]:
+    """The foxglove profile's encoders by TOPIC_TABLE key (the same for JSON and protobuf)."""
+    return {"imu:meas": imu_enc("meas"), "imu:true": imu_enc("true"), "fix": fix_enc, "gnss": gnss_enc,
+            "pose:platform": pose_enc("platform"), "pose:imu": pose_enc("imu"), "tf": tf_enc,
+            "gimbal:actual": gim_enc(None), "gimbal:cmd": gim_enc("gimbal_cmd_rad"), "perr": perr_enc,
+            "urdf": _constant(urdf)}
+
+
+def _topic_list(info: Any, profile: int, t: Callable[..., Topic], encoders: dict[str, Any]) -> list[Topic]:
+    """The topics of ``TOPIC_TABLE`` in ``profile`` (0 ros2, 1 foxglove) that this run has;
+    ``t(topic, schema, rate option, encoder)`` makes a Topic."""
+    out = []
+    for row in TOPIC_TABLE:
+        topic, schema, rate, enc, needs = row[0], row[1 + profile], row[3], row[4], row[5]
+        if schema is None or (needs is not None and not _has(info, needs)):
+            continue
+        one = t(topic, schema, rate, encoders[enc])
+        if enc == "urdf":
+            one = replace(one, fixed=False)
+        if enc in _SELECT:
+            one = replace(one, select=_SELECT[enc])
+        out.append(one)
+    return out
 
 
 # ====================================================================== Foxglove (protobuf)
@@ -670,10 +690,8 @@ def foxglove_proto_topics(info: Any) -> list[Topic]:
 
     urdf = bytes(ProtoLayout().string(1, _urdf_text(info)).buf)
 
-    def urdf_enc(d: Derived, sel: Array) -> list[bytes]:
-        return [urdf] * len(sel)
-
     def t(topic: str, schema: str, rate: str | None, enc: Callable[[Derived, Array], Any]) -> Topic:
         return Topic(topic, schema, "protobuf", descriptor_set(_SCHEMA_FILES[schema] + ".proto"), "protobuf", rate, enc)
 
-    return _foxglove_list(info, t, imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc, perr_enc, urdf_enc)
+    return _topic_list(info, 1, t, _foxglove_encoders(imu_enc, fix_enc, gnss_enc, pose_enc, tf_enc, gim_enc,
+                                                      perr_enc, urdf))

@@ -148,29 +148,34 @@ def test_sigkill_then_recover_keeps_every_complete_chunk(tmp_path, reference, re
         assert imu >= RATE * 0.5 and len(got["/robot_description"]) == 1
 
 
-def test_sigterm_finalises_like_ctrl_c(tmp_path):
-    out = tmp_path / "term.mcap"
+@pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGINT, 130, b"interrupted"),
+                                                   (signal.SIGTERM, 143, b"terminated")])
+def test_ctrl_c_and_sigterm_finish_the_file(tmp_path, sig, code, word):
+    """Ctrl-C (SIGINT) and SIGTERM (kill, a service stop) both finalise the outputs: a finished,
+    indexed file of what was written, renamed from its .partial."""
+    out = tmp_path / "stop.mcap"
     partial = Path(str(out) + ".partial")
     proc = _start(out, "--realtime")
     try:
         opened = _wait_for_partial(proc, partial)
         time.sleep(max(0.0, opened + 1.5 - time.monotonic()))
-        proc.terminate()
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 143, err.decode()
-    assert b"terminated; outputs were finalised" in err
+    assert proc.returncode == code, err.decode()
+    assert word + b"; outputs were finalised" in err
     assert out.exists() and not partial.exists()
     with open(out, "rb") as fh:
         reader = mcap_reader.make_reader(fh)
         summary = reader.get_summary()
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        n_read = sum(1 for _ in reader.iter_messages(topics=["/imu/data"]))
     assert summary is not None and meta["agisim-replay.run"]["status"] == "interrupted"
     n = int(meta["agisim-replay.run"]["imu_samples"])
     # ~1.5 s of a paced 200 Hz stream (fewer on a loaded machine: pacing never runs ahead)
-    assert 1 <= n <= RATE * 4.0 and summary.statistics.channel_message_counts[1] == n
+    assert 1 <= n <= RATE * 4.0 and summary.statistics.channel_message_counts[1] == n == n_read
 
 
 def test_recover_errors_and_a_complete_input(tmp_path, capsys):

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -167,53 +163,6 @@ def test_cli_bad_output_directory(tmp_path, capsys, where):
     assert rc == 1
     assert err.startswith("agisim-replay: error:") and "\n" not in err
     assert not target.exists() and not Path(str(target) + ".partial").exists()
-
-
-def test_sigint_leaves_a_finished_file(tmp_path):
-    out = tmp_path / "long.mcap"
-    partial = Path(str(out) + ".partial")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "agisim_replay",
-            "synthetic:turn?duration=3600",
-            "--out",
-            str(out),
-            "--imu-rate",
-            "400",
-        ],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        # a harness started in the background (nohup, `&`) ignores SIGINT, and the child would
-        # inherit that; restore the default so that Python installs its KeyboardInterrupt handler
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (partial.exists() and partial.stat().st_size > 0):
-            if proc.poll() is not None:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(2.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err.decode()
-    assert b"interrupted" in err
-    assert out.exists() and not partial.exists()
-    with open(out, "rb") as f:
-        reader = mcap_reader.make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count > 0
-        meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        n = sum(1 for _ in reader.iter_messages(topics=["/imu/data"]))
-    assert meta["agisim-replay.run"]["status"] == "interrupted"
-    assert n == summary.statistics.channel_message_counts[1] and n < 3600 * 400
 
 
 def test_tlog_sample_keeps_its_epoch_and_sha256(tmp_path):
