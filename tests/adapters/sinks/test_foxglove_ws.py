@@ -141,8 +141,8 @@ def test_port_in_use_and_no_client_are_one_line_errors(tmp_path, capsys):
 
 
 def test_a_late_client_still_gets_the_robot_description(tmp_path):
-    """/robot_description is published once per run; a client that subscribes later (the usual
-    case: the app is opened during the flight) is sent it again, once."""
+    """/robot_description is published once per run; a client that subscribes to it later (the
+    usual case: the app is opened during the flight) is sent it again, once."""
     port = free_port()
     cfg = RunConfig(source="synthetic:turn?duration=3", outputs=[f"foxglove+ws://127.0.0.1:{port}"],
                     imu_rate_hz=50.0, realtime=True, quiet=True)
@@ -150,14 +150,15 @@ def test_a_late_client_still_gets_the_robot_description(tmp_path):
     thread.start()
     got: dict[str, list[int]] = {}
     with _connect(port, time.monotonic() + 120) as ws:
-        time.sleep(1.0)  # the stream is under way (it does not wait for clients)
         json.loads(ws.recv(timeout=30))
         channels = {}
         while not channels:
             msg = json.loads(ws.recv(timeout=30))
             if msg["op"] == "advertise":
                 channels = {c["id"]: c["topic"] for c in msg["channels"]}
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c, "channelId": c} for c in channels]}))
+        ids = {t: c for c, t in channels.items()}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": ids["/imu/data"], "channelId": ids["/imu/data"]}]}))
+        late = False
         while True:
             try:
                 frame = ws.recv(timeout=60)
@@ -166,6 +167,11 @@ def test_a_late_client_still_gets_the_robot_description(tmp_path):
             if isinstance(frame, bytes) and frame[0] == 1:
                 sub, t = struct.unpack_from("<IQ", frame, 1)
                 got.setdefault(channels[sub], []).append(t)
+                if not late and channels[sub] == "/imu/data":
+                    # the stream is under way (its robot description went out already): subscribe now
+                    late = True
+                    rd = ids["/robot_description"]
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": rd, "channelId": rd}]}))
     thread.join(timeout=60)
-    assert got["/robot_description"] == [20_000_000]  # its own stamp: the first sample's
-    assert min(got["/imu/data"]) > 20_000_000  # this client joined late
+    assert late and got["/robot_description"] == [20_000_000]  # once, with its own stamp (the first sample's)
+    assert len(got["/imu/data"]) > 10
