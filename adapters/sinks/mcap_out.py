@@ -1,17 +1,21 @@
 """MCAP output for ROS 2 (``ros2bag`` / ``ros2 bag play``) and Foxglove.
 
 Target ``PATH.mcap`` with optional query parameters
-(``run.mcap?profile=foxglove&gnss_rate_hz=5``), which override the ``[sink_options.mcap]``
+(``run.mcap?profile=foxglove&fix_rate_hz=5``), which override the ``[sink_options.mcap]``
 options. Options (docs/mcap.md has the topics and frames):
 
 ``profile``            ``ros2`` (default: CDR, ROS types) or ``foxglove`` (JSON, Foxglove schemas)
 ``foxglove_encoding``  ``json`` (default) or ``protobuf`` (foxglove profile)
 ``compression``        ``zstd`` (default), ``lz4`` or ``none``
-``truth_rate_hz``      /imu/truth (default 50)          ``gnss_rate_hz``   /gnss/fix (10)
+``truth_rate_hz``      /imu/truth (default 50)          ``fix_rate_hz``    /platform/fix (10)
 ``odom_rate_hz``       /platform/odom, /imu/odom (50)   ``tf_rate_hz``     /tf (50)
 ``joint_state_rate_hz`` /gimbal/joint_states (50)     -- 0 disables a topic; /imu/data and
                        /imu/increments always carry every IMU sample
 ``chunk_bytes``        uncompressed MCAP chunk size (default 1 MiB)
+``chunk_s``            longest stretch of log time in one chunk (0: bounded by size only); default
+                       1 s in live runs (--realtime, --speed, a SITL bridge), else 0. A killed run
+                       keeps every chunk closed before (``agisim-replay recover`` rebuilds the
+                       file); live runs also fsync each chunk (a power loss keeps them too)
 ``overwrite``, ``quiet`` (from the command line)
 
 Log and header times are the stream clock (``chunk.time_ns()``), never the wall clock; a
@@ -34,27 +38,10 @@ from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from .mcap_topics import (
-    Derived,
-    StreamState,
-    Topic,
-    foxglove_proto_topics,
-    foxglove_topics,
-    ros2_topics,
-)
+from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks, is_live
 from .mcap_writer import McapFileWriter, MessageBatch
 
-PROFILES = ("ros2", "foxglove")
 COMPRESSIONS = ("zstd", "lz4", "none")
-RATE_DEFAULTS = {
-    "truth_rate_hz": 50.0,
-    "odom_rate_hz": 50.0,
-    "tf_rate_hz": 50.0,
-    "gnss_rate_hz": 10.0,
-    "joint_state_rate_hz": 50.0,
-}
-#: Samples encoded per block (bounds memory for arbitrarily large chunks).
-BLOCK_SAMPLES = 8192
 
 
 def _as_bool(key: str, value: Any) -> bool:
@@ -66,16 +53,6 @@ def _as_bool(key: str, value: Any) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     raise UsageError(f"mcap option {key}={value!r} must be true or false")
-
-
-def _as_rate(key: str, value: Any) -> float:
-    try:
-        rate = float(value)
-    except (TypeError, ValueError):
-        raise UsageError(f"mcap option {key}={value!r} must be a rate in Hz (0 disables)") from None
-    if not np.isfinite(rate) or rate < 0:
-        raise UsageError(f"mcap option {key}={value!r} must be a finite rate >= 0 Hz")
-    return rate
 
 
 def _json_default(obj: Any) -> Any:
@@ -105,28 +82,16 @@ def _dumps(obj: Any) -> str:
     return json.dumps(_finite(plain), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-class _Decimator:
-    """Selects samples for a topic published at ``rate_hz``: the first sample in each
-    ``1/rate`` slot of the absolute stream clock (so chunking does not change the choice)."""
+def portable_config(config: dict[str, Any] | None) -> dict[str, Any]:
+    """The run configuration with every output file reduced to its file name (targets with a
+    scheme, such as ``mavlink+udpout://...``, are kept): where a file was written is not part
+    of what it holds, so two runs of the same input give the same bytes in any directory."""
+    from agisim_replay.plugins import split_scheme
 
-    def __init__(self, rate_hz: float | None, imu_rate_hz: float) -> None:
-        self.all = rate_hz is None or rate_hz >= imu_rate_hz * (1.0 - 1e-9)
-        self.off = rate_hz == 0
-        self.period_ns = 0 if self.all or self.off else int(round(1e9 / float(rate_hz)))  # type: ignore[arg-type]
-        self.last_slot: int | None = None
-
-    def select(self, t_ns: np.ndarray) -> np.ndarray:
-        n = t_ns.shape[0]
-        if self.off or n == 0:
-            return np.zeros(0, dtype=np.int64)
-        if self.all:
-            return np.arange(n)
-        slot = np.floor_divide(t_ns, self.period_ns)
-        prev = np.empty_like(slot)
-        prev[1:] = slot[:-1]
-        prev[0] = slot[0] - 1 if self.last_slot is None else self.last_slot
-        self.last_slot = int(slot[-1])
-        return np.nonzero(slot != prev)[0]
+    out = dict(config or {})
+    if isinstance(out.get("outputs"), list):
+        out["outputs"] = [t if split_scheme(str(t)) else os.path.basename(str(t)) for t in out["outputs"]]
+    return out
 
 
 class McapSink(ImuSink):
@@ -142,20 +107,16 @@ class McapSink(ImuSink):
             merged.update(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
         except ValueError as err:
             raise UsageError(f"bad query string in {target!r}: {err}") from err
-        known = {"profile", "foxglove_encoding", "compression", "chunk_bytes", "overwrite", "quiet", *RATE_DEFAULTS}
+        known = {"profile", "foxglove_encoding", "compression", "chunk_bytes", "chunk_s", "overwrite", "quiet",
+                 *RATE_DEFAULTS}
         unknown = sorted(set(merged) - known)
         if unknown:
             raise UsageError(f"unknown mcap option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         self.path = path
         self.partial = path + ".partial"
-        self.profile = str(merged.get("profile", "ros2")).lower()
-        if self.profile not in PROFILES:
-            raise UsageError(f"mcap profile {self.profile!r} is not one of {', '.join(PROFILES)}")
-        self.foxglove_encoding = str(merged.get("foxglove_encoding", "json")).lower()
-        if self.foxglove_encoding not in ("json", "protobuf"):
-            raise UsageError(f"mcap foxglove_encoding {self.foxglove_encoding!r} is not json or protobuf")
-        if "foxglove_encoding" in merged and self.profile != "foxglove":
-            raise UsageError("mcap option foxglove_encoding applies to profile=foxglove only")
+        self.options = ProfileOptions.parse(merged, "mcap")
+        self.profile, self.foxglove_encoding, self.rates = (
+            self.options.profile, self.options.foxglove_encoding, self.options.rates)
         self.compression = str(merged.get("compression", "zstd")).lower()
         if self.compression not in COMPRESSIONS:
             raise UsageError(f"mcap compression {self.compression!r} is not one of {', '.join(COMPRESSIONS)}")
@@ -165,15 +126,24 @@ class McapSink(ImuSink):
             raise UsageError(f"mcap option chunk_bytes={merged['chunk_bytes']!r} must be an integer") from None
         if self.chunk_bytes < 1024:
             raise UsageError("mcap option chunk_bytes must be at least 1024")
-        self.rates = {k: _as_rate(k, merged.get(k, v)) for k, v in RATE_DEFAULTS.items()}
+        self.chunk_s: float | None = None  # None: by the run (1 s when live, else 0), set in open()
+        if "chunk_s" in merged:
+            try:
+                self.chunk_s = float(merged["chunk_s"])
+            except (TypeError, ValueError):
+                raise UsageError(f"mcap option chunk_s={merged['chunk_s']!r} must be a number of seconds") from None
+            if not (np.isfinite(self.chunk_s) and self.chunk_s >= 0):
+                raise UsageError("mcap option chunk_s must be a finite number of seconds >= 0 (0: no time bound)")
         self.overwrite = _as_bool("overwrite", merged.get("overwrite", False))
         self.quiet = _as_bool("quiet", merged.get("quiet", False))
         self._file: Any = None
         self._writer: McapFileWriter | None = None
-        self._topics: list[tuple[Topic, int, _Decimator]] = []
-        self._state = StreamState()
+        self._set: TopicSet | None = None
+        self._channels: list[int] = []  # channel id of each topic of the set
         self._info: RunInfo | None = None
         self._samples = 0
+        # pieces not encoded yet (see write): held until the stream enters the next chunk slot
+        self._held = PieceBuffer(self._slot_ended)
         self._t_first: int | None = None
         self._t_last: int | None = None
 
@@ -205,43 +175,44 @@ class McapSink(ImuSink):
             self._discard()
             raise
 
+    def _slot_ended(self, t0_ns: int, t1_ns: int) -> bool:
+        ns = int(round((self.chunk_s or 0.0) * 1e9))
+        return not ns or t0_ns // ns != t1_ns // ns
+
     def _start(self, info: RunInfo) -> None:
         self._info = info
-        if self.profile == "ros2":
-            topics = ros2_topics(info)
-        elif self.foxglove_encoding == "protobuf":
-            topics = foxglove_proto_topics(info)
-        else:
-            topics = foxglove_topics(info)
+        live = is_live(info.config)
+        if self.chunk_s is None:
+            self.chunk_s = 1.0 if live else 0.0
+        self._set = TopicSet(info, self.options)
         w = McapFileWriter(
             self._file,
             profile="ros2" if self.profile == "ros2" else "",
             library=f"agisim-replay/{info.version}",
             compression=self.compression,
             chunk_bytes=self.chunk_bytes,
+            chunk_ns=int(round(self.chunk_s * 1e9)),
+            sync=live,  # a live run cannot be run again: survive a power loss, not only a kill
         )
         self._writer = w
         try:
             w.start()
-            for topic in topics:
-                rate = None if topic.rate_option is None else self.rates[topic.rate_option]
-                if rate == 0:
-                    continue
+            for topic, _dec in self._set.topics:
                 data = topic.schema_text
                 data = data.encode("utf-8") if isinstance(data, str) else data
                 sid = w.add_schema(topic.schema_name, topic.schema_encoding, data)
                 # the ros2 profile requires offered_qos_profiles; "[]" (no recorded offers)
                 # makes `ros2 bag play` publish with its default QoS on every distro
                 meta = {"offered_qos_profiles": "[]"} if self.profile == "ros2" else {}
-                cid = w.add_channel(topic.topic, topic.message_encoding, sid, meta)
-                self._topics.append((topic, cid, _Decimator(rate, info.imu_rate_hz)))
+                self._channels.append(w.add_channel(topic.topic, topic.message_encoding, sid, meta))
             source = dict(info.source or {})
+            config = portable_config(info.config)
             w.add_metadata(
                 "agisim-replay",
                 {
                     "tool": "agisim-replay",
                     "version": str(info.version),
-                    "config": _dumps(info.config),
+                    "config": _dumps(config),
                     "seed": str(info.seed),
                     "source_name": str(source.get("name", "")),
                     "source_sha256": str(source.get("sha256", "")),
@@ -253,12 +224,13 @@ class McapSink(ImuSink):
                     "noise_omega_sd": _dumps(np.asarray(info.noise_omega_sd, dtype=float)),
                     "profile": self.profile,
                     "sink_options": _dumps(
-                        {"compression": self.compression, "foxglove_encoding": self.foxglove_encoding, **self.rates}
+                        {"compression": self.compression, "foxglove_encoding": self.foxglove_encoding,
+                         "chunk_bytes": self.chunk_bytes, "chunk_s": self.chunk_s, **self.rates}
                     ),
                     "frames": (
                         "ROS REP-103/105: imu_link FLU; map = ENU fixed at the first platform "
-                        "position; tf map->base_link->gimbal_pan->gimbal_tilt->gimbal_roll->"
-                        "imu_link"
+                        "position, odom = map; tf map->odom->base_link->gimbal_pan->gimbal_tilt->"
+                        "gimbal_roll->imu_link"
                     ),
                 },
             )
@@ -267,41 +239,35 @@ class McapSink(ImuSink):
 
     # ------------------------------------------------------------------ write
     def write(self, chunk: ImuChunk) -> None:
+        """Encode and write ``chunk``. Small pieces (a paced run hands over one sample at a
+        time) are held until the stream enters the next ``chunk_s`` slot and then encoded as one
+        block: the file gets the same chunks, at a fraction of the per-call cost."""
         if self._writer is None or self._info is None:
             raise SinkError("mcap sink: write() before open()")
-        n = len(chunk)
+        if len(chunk) == 0:
+            return
+        t_min = int(chunk.t0_ns) + int(round(float(np.min(chunk.t_s)) * 1e9))
+        if t_min < 0:
+            raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {t_min}")
+        self._encode(self._held.add(chunk))
+
+    def _encode(self, chunks: list[ImuChunk]) -> None:
         try:
-            for start in range(0, n, BLOCK_SAMPLES):
-                block = chunk if n <= BLOCK_SAMPLES else chunk.take(slice(start, min(n, start + BLOCK_SAMPLES)))
-                self._write_block(block)
+            for chunk in chunks:
+                for block in blocks(chunk):
+                    self._write_block(block)
         except OSError as err:
             raise SinkError(f"cannot write {self.path}: {err.strerror or err}") from err
 
     def _write_block(self, block: ImuChunk) -> None:
-        assert self._writer is not None
-        d = Derived(block, self._info, self._state)
-        t_ns = d.t_ns
-        if len(block) and int(t_ns.min()) < 0:
-            raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {int(t_ns.min())}")
-        batches: list[MessageBatch] = []
-        sampled: list[tuple[int, np.ndarray, np.ndarray]] = []
-        for topic, cid, dec in self._topics:
-            sel = dec.select(t_ns)  # advances the decimation state in any case
-            if topic.select is not None:
-                rows = topic.select(d)
-                if rows is not None:
-                    sel = rows
-            if sel.shape[0] == 0:
-                continue
-            if topic.fixed:
-                sampled.append((cid, sel, topic.encode(d, sel)))
-            else:
-                batches.append(MessageBatch(cid, t_ns[sel], topic.encode(d, sel)))
-        d.remember()
-        if sampled:
-            self._writer.add_sampled(t_ns, sampled)
-        if batches:
-            self._writer.add_batches(batches)
+        assert self._writer is not None and self._set is not None
+        enc = self._set.encode(block)
+        cid = self._channels
+        # one stretch of time in two adds: close chunks only once both are in (time order)
+        self._writer.add_sampled(enc.t_ns, [(cid[i], rows, rec) for i, rows, rec in enc.fixed], defer=True)
+        self._writer.add_batches([MessageBatch(cid[i], t, p) for i, t, p in enc.other], defer=True)
+        self._writer.maybe_flush()
+        t_ns = enc.t_ns
         self._samples += len(block)
         if len(block):
             self._t_first = int(t_ns[0]) if self._t_first is None else self._t_first
@@ -330,6 +296,12 @@ class McapSink(ImuSink):
             self._discard()
             return None
         try:
+            held = self._held.drain()  # the held pieces (cannot write them: a SinkError, nothing kept)
+            self._encode([held] if held is not None else [])
+        except SinkError:
+            self._discard()
+            raise
+        try:
             self._writer.recover()
             span = 0.0 if self._t_first is None else (self._t_last - self._t_first) * 1e-9  # type: ignore[operator]
             self._writer.add_metadata(
@@ -350,7 +322,7 @@ class McapSink(ImuSink):
         except OSError as err:
             self._discard()
             raise SinkError(f"cannot finish {self.path}: {err.strerror or err}") from err
-        what = f"{self._samples} IMU samples, {span:.1f} s, {len(self._topics)} topics"
+        what = f"{self._samples} IMU samples, {span:.1f} s, {len(self._channels)} topics"
         if status == "interrupted":
             return f"interrupted: {self.path} is a finished MCAP file of what was written ({what})"
         return f"wrote {self.path} ({what})"
