@@ -20,6 +20,7 @@ from typing import Any
 
 from ..errors import InputError, SinkError
 
+EXAMPLE = "agisim-replay recover sim.mcap.partial --out sim.mcap"
 MAGIC = b"\x89MCAP0\r\n"
 
 
