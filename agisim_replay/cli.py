@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "compare": "compare",
     "validate": "validate",
     "allan": "allan",
+    "campaign": "campaign",
 }
 
 
@@ -104,14 +105,20 @@ def load_config_file(path: str) -> dict[str, Any]:
         raise UsageError(f"config file {path} not found") from None
     except tomllib.TOMLDecodeError as err:
         raise UsageError(f"config file {path} is not valid TOML: {err}") from err
+    return check_config(data, path)
+
+
+def check_config(data: dict[str, Any], origin: str) -> dict[str, Any]:
+    """Check the keys of a run config table (a --config file, a campaign plan's ``[base]``)
+    named ``origin`` in messages; ``out`` is accepted for ``outputs``. Returns ``data``."""
     if "out" in data:
         data["outputs"] = data.pop("out")
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
-        raise UsageError(f"unknown config key(s) in {path}: {', '.join(unknown)}")
+        raise UsageError(f"unknown config key(s) in {origin}: {', '.join(unknown)}")
     for table in ("source_options", "gimbal_options", "geometry", "imu_options", "sink_options", "gnss"):
         if table in data and not isinstance(data[table], dict):
-            raise UsageError(f"config key {table} in {path} must be a table")
+            raise UsageError(f"config key {table} in {origin} must be a table")
     if isinstance(data.get("outputs"), str):
         data["outputs"] = [data["outputs"]]
     return data
@@ -119,8 +126,6 @@ def load_config_file(path: str) -> dict[str, Any]:
 
 def config_from_args(args: argparse.Namespace) -> Any:
     """RunConfig from the config file (if any) overridden by the command-line options."""
-    from .pipeline import RunConfig
-
     data: dict[str, Any] = load_config_file(args.config) if args.config else {}
     for name in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
                  "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed"):
@@ -155,6 +160,13 @@ def config_from_args(args: argparse.Namespace) -> Any:
         raise UsageError("no source given (e.g. agisim-replay synthetic:turn --out demo.csv)")
     if not data.get("outputs"):
         raise UsageError("no output given (use --out TARGET)")
+    return run_config(data)
+
+
+def run_config(data: dict[str, Any]) -> Any:
+    """RunConfig from a checked config dict (see :func:`check_config`)."""
+    from .pipeline import RunConfig
+
     try:
         cfg = RunConfig(**data)
     except TypeError as err:

@@ -140,6 +140,21 @@ def make_error_model(name: str, overrides: dict[str, Any], seed: int) -> ImuErro
     return build_model(preset(name).with_overrides(overrides), seed)
 
 
+def run_source_options(config: RunConfig, params: Any = None) -> dict[str, Any]:
+    """The options a run's source gets: the IMU rate, the accelerometer range of the simulated
+    IMU (``params``, default the config's preset with its overrides: log sources name the
+    stretches of truth beyond it, the plausibility gate), then ``config.source_options``."""
+    if params is None:
+        params = preset(config.imu).with_overrides(dict(config.imu_options))
+    rng = float(np.min(np.broadcast_to(params.accel_range_mps2, 3)))
+    return {"imu_rate_hz": float(config.imu_rate_hz), "imu_range_mps2": rng, **config.source_options}
+
+
+def make_run_source(config: RunConfig, params: Any = None) -> TruthSource:
+    """The truth source of a run: ``config.source`` with :func:`run_source_options`."""
+    return make_source(config.source, run_source_options(config, params))
+
+
 def _geo_to_ecef(p: Any) -> tuple[Array, Array]:
     """(r_e, v_e) (N, 3) of a paper-chain GeoPose (LLA, NED velocity)."""
     return earth.ecef_position_velocity(p.lat_rad, p.lon_rad, p.h_m, p.v_n)
@@ -172,13 +187,7 @@ class Simulation:
             raise UsageError(f"gimbal profile {config.gimbal!r} is closed-loop and needs kinematics 'exact'")
         # --- end of the gimbal-control hook
         self.model = make_error_model(config.imu, dict(config.imu_options), config.seed)
-        if source is None:
-            # the accelerometer range of the simulated IMU: log sources name the stretches of
-            # truth beyond it (plausibility gate)
-            rng = float(np.min(np.broadcast_to(self.model.params.accel_range_mps2, 3)))
-            opts = {"imu_rate_hz": float(config.imu_rate_hz), "imu_range_mps2": rng, **config.source_options}
-            source = make_source(config.source, opts)
-        self.source = source
+        self.source = make_run_source(config, self.model.params) if source is None else source
         self.samples = 0
         self.gnss = make_gnss(config.gnss, config.seed)
 
@@ -358,8 +367,12 @@ def make_sinks(config: RunConfig) -> list[ImuSink]:
     return sinks
 
 
-def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = None) -> dict[str, Any]:
+def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = None,
+        source: TruthSource | None = None) -> dict[str, Any]:
     """Run source -> core -> every sink. Returns a summary dict (samples, messages from sinks).
+
+    ``source``: the run's truth source when the caller made it (a campaign worker reuses a
+    parsed log); default :func:`make_run_source`. It is closed at the end either way.
 
     Sinks open at the first chunk (when the stream epoch is known). On an error every opened
     sink is closed with "failed"; on KeyboardInterrupt with "interrupted" (outputs finalised),
@@ -370,7 +383,7 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
     if not config.outputs and not sinks:
         raise UsageError("no output given (use --out TARGET)")
     sinks = make_sinks(config) if sinks is None else sinks
-    sim = Simulation(config)
+    sim = Simulation(config, source)
     hint = getattr(sim.source, "duration_hint_s", None)
     if progress is not None and callable(hint):
         total = hint()
@@ -443,5 +456,5 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
     return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe()}
 
 
-__all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry",
+__all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry", "make_run_source",
            "make_error_model", "COMMON_SOURCE_OPTIONS", "Segment"]

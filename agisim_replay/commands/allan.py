@@ -44,6 +44,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
 
 
+def allan_figures(f: np.ndarray, w: np.ndarray, tau0_s: float, params: Any) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Allan deviation of specific force ``f`` (N, 3) m/s² and angular rate ``w`` (N, 3) rad/s
+    sampled every ``tau0_s``, and the figures read off per sensor and axis beside the preset
+    ``params``. Returns (tau (T,), adev_f (T, 3), adev_w (T, 3), {"accel"|"gyro": {axis: row}})."""
+    tau, ad_f = allan_deviation(f, tau0_s)
+    _, ad_w = allan_deviation(w, tau0_s)
+    figures: dict[str, Any] = {}
+    for sensor, ad, col in (("accel", ad_f, 0), ("gyro", ad_w, 1)):
+        figures[sensor] = {}
+        for k, axis in enumerate("xyz"):
+            fig = read_off(tau, ad[:, k], duration_s=tau0_s * len(f))
+            row: dict[str, Any] = {"tau_bias_instability_s": fig.tau_min_s}
+            for name, spec in FIGURES.items():
+                val = getattr(fig, name)
+                ref = float(np.asarray(getattr(params, spec[col]))[k])
+                row[name] = val
+                row[f"{name}_preset"] = ref
+                row[f"{name}_rel_err"] = (val / ref - 1.0) if (
+                    val is not None and ref > 0) else None
+                row[f"{name}_unit"] = spec[2 + col]
+            figures[sensor][axis] = row
+    return tau, ad_f, ad_w, figures
+
+
 def analyse(args: argparse.Namespace) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]:
     """Simulate and read off. Returns (summary, tau (T,), adev_f (T, 3), adev_w (T, 3))."""
     from ..core.imu_presets import preset
@@ -61,23 +86,7 @@ def analyse(args: argparse.Namespace) -> tuple[dict[str, Any], np.ndarray, np.nd
         f, w = f - chunk.true.f_ibI_bI, w - chunk.true.omega_ibI_bI
     moving = float(np.max(np.ptp(chunk.true.omega_ibI_bI, axis=0)))
     tau0 = float(np.median(chunk.dt_s))
-    tau, ad_f = allan_deviation(f, tau0)
-    _, ad_w = allan_deviation(w, tau0)
-    figures: dict[str, Any] = {}
-    for sensor, ad, col in (("accel", ad_f, 0), ("gyro", ad_w, 1)):
-        figures[sensor] = {}
-        for k, axis in enumerate("xyz"):
-            fig = read_off(tau, ad[:, k], duration_s=tau0 * len(chunk))
-            row: dict[str, Any] = {"tau_bias_instability_s": fig.tau_min_s}
-            for name, spec in FIGURES.items():
-                val = getattr(fig, name)
-                ref = float(np.asarray(getattr(params, spec[col]))[k])
-                row[name] = val
-                row[f"{name}_preset"] = ref
-                row[f"{name}_rel_err"] = (val / ref - 1.0) if (
-                    val is not None and ref > 0) else None
-                row[f"{name}_unit"] = spec[2 + col]
-            figures[sensor][axis] = row
+    tau, ad_f, ad_w, figures = allan_figures(f, w, tau0, params)
     summary = {
         "source": args.source, "imu": args.imu, "imu_rate_hz": args.rate, "seed": args.seed,
         "duration_s": float(chunk.t_s[-1] - chunk.t_s[0] + chunk.dt_s[0]),

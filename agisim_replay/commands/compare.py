@@ -128,22 +128,37 @@ def _drop_short(mask: np.ndarray, t: np.ndarray, min_s: float) -> np.ndarray:
     return out
 
 
+def recorded_rate_hz(imu: Any) -> float:
+    """Mean sample rate (Hz) of a recorded IMU."""
+    t_rec = np.asarray(imu.t_s, float)
+    return float((len(t_rec) - 1) / (t_rec[-1] - t_rec[0]))
+
+
 def align(source: Any, imu: Any, *, lowpass_hz: float = 5.0, rate_hz: float | None = None,
           air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[Aligned, dict[str, Any]]:
     """Simulate from ``source`` and put both signals on ``imu``'s instants (see module doc)."""
     from ..pipeline import simulate
 
-    t_rec = np.asarray(imu.t_s, float)
-    fs_rec = (len(t_rec) - 1) / (t_rec[-1] - t_rec[0])
-    rate = float(rate_hz) if rate_hz else float(min(max(200.0, 4.0 * fs_rec), 1000.0))
+    rate = float(rate_hz) if rate_hz else float(min(max(200.0, 4.0 * recorded_rate_hz(imu)), 1000.0))
     geometry = {"l_gPgT_gP": [0.0, 0.0, 0.0], "l_gTgR_gT": [0.0, 0.0, 0.0],
                 "l_gRbI_gR": [float(v) for v in imu.offset_m]}
     ch = simulate(source, gimbal="off", imu="none", kinematics="exact", imu_rate_hz=rate,
                   geometry=geometry, quiet=True)
+    return align_chunk(ch, ch.true, rate, imu, getattr(source, "nav", None), lowpass_hz=lowpass_hz,
+                       air_height_m=air_height_m, air_speed_mps=air_speed_mps)
+
+
+def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpass_hz: float = 5.0,
+                air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[Aligned, dict[str, Any]]:
+    """Put ``signals`` (``ch.true`` or ``ch.meas``: ImuSignals of the run ``ch``, simulated at
+    ``rate`` Hz) and the recorded ``imu`` on the recorded instants; ``nav`` is the log's
+    navigation solution (None: the run's platform truth gives height and speed)."""
+    t_rec = np.asarray(imu.t_s, float)
+    fs_rec = recorded_rate_hz(imu)
     dt = 1.0 / rate
     t_sim = ch.t_s - 0.5 * dt  # interval averages belong to the interval's middle
-    gyro_sim = _per_run(ch.true.omega_ibI_bI, t_sim, dt, imu.lpf_gyro_hz, rate)
-    acc_sim = _per_run(ch.true.f_ibI_bI, t_sim, dt, imu.lpf_accel_hz, rate)
+    gyro_sim = _per_run(signals.omega_ibI_bI, t_sim, dt, imu.lpf_gyro_hz, rate)
+    acc_sim = _per_run(signals.f_ibI_bI, t_sim, dt, imu.lpf_accel_hz, rate)
     # recorded instants covered by the simulation (not across a segment gap)
     runs = _runs(t_sim, 1.5 * dt)
     inside = np.zeros(len(t_rec), bool)
@@ -155,7 +170,6 @@ def align(source: Any, imu: Any, *, lowpass_hz: float = 5.0, rate_hz: float | No
     g_rec, a_rec = imu.gyro[inside], imu.accel[inside]
     g_sim = interp_linear(t_sim, gyro_sim, t)
     a_sim = interp_linear(t_sim, acc_sim, t)
-    nav = getattr(source, "nav", None)
     if nav is not None:  # the logged height and speed (the fit's height follows ∫v)
         h = np.interp(t, nav.pos.t_s, nav.pos.values[:, 2])
         speed = np.interp(t, nav.vel.t_s, np.linalg.norm(nav.vel.values, axis=1))
