@@ -22,7 +22,16 @@ from .engine import CampaignProgress, EngineOptions, dask_client, run_specs, std
 from .journal import JOURNAL, JournalWriter, read_journal
 from .plan import Plan, RunSpec, check_runs
 from .report import write_report
-from .results import arrow_table, axis_value, column_order, metric_columns, summary_rows, summary_table, table_row, write_tables
+from .results import (
+    arrow_table,
+    axis_value,
+    column_order,
+    metric_columns,
+    summary_rows,
+    summary_table,
+    table_row,
+    write_tables,
+)
 
 MANIFEST = "campaign.json"
 

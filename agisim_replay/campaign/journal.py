@@ -47,12 +47,12 @@ class JournalWriter:
         self._fh: IO[str] | None = None
 
     def __enter__(self) -> JournalWriter:
-        exists = self.path.exists() and self.path.stat().st_size > 0
-        self._fh = open(self.path, "a+", encoding="utf-8")
-        if exists:  # a crash may have left a cut line without its newline: start a fresh line
-            self._fh.seek(self.path.stat().st_size - 1)
-            if self._fh.read(1) != "\n":
-                self._fh.write("\n")
+        if self.path.exists():  # a crash may have cut the last line: drop it (its run is redone)
+            with open(self.path, "rb+") as fh:
+                data = fh.read()
+                if data and not data.endswith(b"\n"):
+                    fh.truncate(data.rfind(b"\n") + 1)
+        self._fh = open(self.path, "a", encoding="utf-8")
         return self
 
     def append(self, row: dict[str, Any]) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..errors import UsageError
+from ..errors import AgisimError, UsageError
 from ..plugins import split_scheme
 
 #: RunConfig fields that may be an axis (scalars) and tables whose keys may be axes
@@ -171,7 +171,7 @@ def check_runs(plan: Plan) -> None:
             make_sinks(cfg)
             if "validate" in r.metrics:
                 GnssConfig(**r.metrics["validate"])
-        except UsageError as err:
+        except AgisimError as err:
             raise UsageError(f"plan {plan.path}, run {r.index} ({_axes_text(r.axes)}): {err}") from err
         except (TypeError, ValueError) as err:
             raise UsageError(f"plan {plan.path} [run.validate]: {err}") from err

@@ -146,7 +146,13 @@ class SourceCache:
 
     @staticmethod
     def key(cfg: Any) -> str:
-        return json.dumps([cfg.source, cfg.source_options, cfg.imu_rate_hz, cfg.start_s, cfg.duration_s],
+        """Also the file's identity (size, mtime, inode): a log rewritten in place is read again."""
+        try:
+            st = os.stat(cfg.source.split("?", 1)[0])
+            ident: list[int] = [st.st_size, st.st_mtime_ns, st.st_ino]
+        except (OSError, ValueError):
+            ident = []
+        return json.dumps([cfg.source, ident, cfg.source_options, cfg.imu_rate_hz, cfg.start_s, cfg.duration_s],
                           sort_keys=True, default=str)
 
     def source_for(self, cfg: Any, attrs: tuple[str, ...]) -> tuple[TruthSource, _Recording | None]:
@@ -162,17 +168,23 @@ class SourceCache:
         rec = _Recording()
         for a in attrs:  # read before the run: a source may drop its parsed data on close
             got = getattr(inner, a, None)
-            rec.attrs[a] = (lambda v=got(): v) if callable(got) else got
+            rec.attrs[a] = _constant(got()) if callable(got) else got
         return _RecordingSource(inner, rec), rec
 
     def keep(self, cfg: Any, rec: _Recording, description: dict[str, Any]) -> None:
         if self.entries <= 0:
             return
         rec.description = description
-        self._store[self.key(cfg)] = rec
-        self._store.move_to_end(self.key(cfg))
+        k = self.key(cfg)
+        self._store[k] = rec
+        self._store.move_to_end(k)
         while len(self._store) > self.entries:
             self._store.popitem(last=False)
+
+
+def _constant(value: Any) -> Any:
+    """A method's result kept as a method (``source.recorded_imus()`` on a replay)."""
+    return lambda: value
 
 
 _CACHE: SourceCache | None = None

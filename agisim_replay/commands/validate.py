@@ -25,7 +25,6 @@ from ..validation import (
     RMSE_KEYS,
     FilterConfig,
     GnssConfig,
-    validate_chunk,
 )
 
 CASES = (("gimbal_off", "OFF"), ("gimbal_on", "ON"))
@@ -55,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="virtual GNSS error model (default ls: least-squares fix, Groves' errors)")
     p.add_argument("--gnss-rate", type=float, default=2.0, metavar="HZ",
                    help="virtual GNSS fix rate (default 2)")
+    from ..campaign.engine import add_engine_arguments
+
+    add_engine_arguments(p)  # the seeds run as a campaign (gimbal off/on x seeds) on Dask
 
 
 def _settings(args: argparse.Namespace, gcfg: GnssConfig, fcfg: FilterConfig,
@@ -71,8 +73,8 @@ def _settings(args: argparse.Namespace, gcfg: GnssConfig, fcfg: FilterConfig,
 
 def with_imu_errors(chunk: Any, imu: str, seed: int) -> Any:
     """``chunk`` with its ``meas`` signals re-drawn from its ``true`` ones for preset ``imu``
-    and ``seed`` (the pipeline's own error model on one constant-rate segment), so one flight
-    of the source serves every seed."""
+    and ``seed`` (the pipeline's own error model on one constant-rate segment): one flight
+    re-seeded, equal to a run of the pipeline with that preset and seed."""
     from dataclasses import replace
 
     from ..core.imu_errors import apply_errors, build_model, initial_carry
@@ -88,48 +90,25 @@ def with_imu_errors(chunk: Any, imu: str, seed: int) -> Any:
 
 def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any],
                                                 dict[str, float]]:
-    """Run every seed and case. Returns (summary JSON, first-seed chunks, first-seed runs,
+    """Run every seed and case as a campaign (one run per case and seed, metric ``validate``)
+    on the engine of ``args``. Returns (summary JSON, first-seed chunks, first-seed runs,
     marked instants)."""
-    from ..pipeline import simulate
-    from ..plugins import make_source
-    from ..validation.report import detect_events
-
-    if args.seeds < 1:
-        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    try:
-        gcfg = GnssConfig(rate_hz=args.gnss_rate, model=args.gnss_model)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
-    fcfg = FilterConfig()
-    seeds = list(range(args.seed, args.seed + args.seeds))
+    rows, gcfg, fcfg, seeds = _campaign_rows(args)
     per: dict[str, list[dict[str, float]]] = {k: [] for k, _ in CASES}
     chunks: dict[str, Any] = {}
     runs: dict[str, Any] = {}
-    events: dict[str, float] = {}
-    # one flight per case (the source and gimbal are deterministic); IMU errors per seed
-    flights: dict[str, Any] = {}
     spans: dict[str, list[float]] = {}
-    for key, _ in CASES:
-        src = make_source(args.source, {"imu_rate_hz": float(args.rate)})
-        flights[key] = simulate(src, gimbal="off" if key == "gimbal_off" else args.gimbal,
-                                imu="none", seed=seeds[0], kinematics=args.kinematics,
-                                imu_rate_hz=args.rate, duration_s=args.duration)
-        if not events:
-            events = dict(src.describe().get("events") or {}) or detect_events(
-                flights[key].t_s, flights[key].platform.v_n, flights[key].platform.C_b_n)
+    events: dict[str, float] = {}
     for s in seeds:
         for key, _ in CASES:
-            chunk = with_imu_errors(flights[key], args.imu, s)
-            try:
-                run = validate_chunk(chunk, gnss=gcfg, filt=fcfg, seed=s)
-            except ValueError as err:
-                raise InputError(f"validate: {err}") from err
-            per[key].append(run.rmse)
-            spans[key] = [float(run.errors.t_s[0]), float(run.errors.t_s[-1])]
+            row = rows[(key, s)]
+            per[key].append({k: row[f"validate.{k}"] for k in RMSE_KEYS})
+            spans[key] = [row["validate.t_start_s"], row["validate.t_end_s"]]
             if s == seeds[0]:
-                chunks[key], runs[key] = chunk, run
+                if not events:
+                    events = {k[len("validate.event."):-2]: v for k, v in row.items() if k.startswith("validate.event.")}
+                if "_chunk" in row:
+                    chunks[key], runs[key] = row["_chunk"], row["_validation"]
     summary: dict[str, Any] = {}
     for key, _ in CASES:
         arr = np.array([[r[k] for k in RMSE_KEYS] for r in per[key]])
@@ -152,6 +131,55 @@ def evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any], 
     summary["span_s"] = spans
     summary["events_s"] = events
     return summary, chunks, runs, events
+
+
+def _campaign_rows(args: argparse.Namespace) -> tuple[dict[tuple[str, int], dict[str, Any]], GnssConfig, FilterConfig, list[int]]:
+    """The campaign of ``validate``: {(case, seed): row}, and the settings it ran with."""
+    import os
+
+    from ..campaign import plan_from_dict
+    from ..campaign.engine import CampaignProgress, dask_client, engine_options, run_specs, stderr_log
+    from ..campaign.plan import check_runs
+
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    try:
+        gcfg = GnssConfig(rate_hz=args.gnss_rate, model=args.gnss_model)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    fcfg = FilterConfig()
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    profiles = {"gimbal_off": "off", "gimbal_on": args.gimbal}
+    base: dict[str, Any] = {"source": args.source, "imu": args.imu, "imu_rate_hz": args.rate,
+                            "kinematics": args.kinematics}
+    if args.duration is not None:
+        base["duration_s"] = args.duration
+    plan = plan_from_dict({"base": base, "matrix": {"gimbal": list(dict.fromkeys(profiles.values())), "seed": seeds},
+                           "run": {"metrics": ["validate"], "validate": {"rate_hz": gcfg.rate_hz, "model": gcfg.model}}},
+                          "validate", base_dir=os.getcwd())
+    check_runs(plan)
+    engine = engine_options(args)
+    tty = sys.stderr.isatty()  # notes and progress on a terminal only: stdout/stderr stay the table
+    found: dict[tuple[str, int], dict[str, Any]] = {}
+    with dask_client(engine, stderr_log if tty else None) as client:
+        run_specs(client, plan.runs, out_dir=None, on_row=lambda spec, row: found.__setitem__(
+                      (spec.axes["gimbal"], spec.axes["seed"]), row),
+                  progress=CampaignProgress(len(plan.runs), 0, sys.stderr) if tty else None,
+                  return_chunk=lambda spec: bool(args.report) and spec.axes["seed"] == seeds[0],
+                  retries=None if engine.scheduler else engine.retries)
+    if len(found) < len(plan.runs):
+        raise KeyboardInterrupt
+    rows: dict[tuple[str, int], dict[str, Any]] = {}
+    for spec in plan.runs:  # plan order: the first failed run's error is the one reported
+        row = found[(spec.axes["gimbal"], spec.axes["seed"])]
+        if row["status"] != "ok":
+            raise InputError(row["error"])
+    for case, prof in profiles.items():
+        for s in seeds:
+            rows[(case, s)] = found[(prof, s)]
+    return rows, gcfg, fcfg, seeds
 
 
 def table(summary: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
