@@ -31,6 +31,16 @@ from .plan import RunSpec
 
 #: env var: default number of local worker processes (0 = one worker thread in this process)
 WORKERS_ENV = "AGISIM_REPLAY_WORKERS"
+#: Dask settings of the embedded cluster. Dask's nanny starts workers with
+#: MALLOC_TRIM_THRESHOLD_=65536, which also switches off glibc's adaptive mmap threshold: every
+#: array of a run is then mapped and page-faulted afresh, and a run costs 2x the CPU time of the
+#: same run in a plain process (measured: 0.27 s vs 0.14 s for 24 000 samples). Workers of an
+#: existing cluster should be started without it (docs/campaigns.md).
+#: The worker's statistical profiler (a thread sampling the task's stack every 10 ms) is off too:
+#: tasks are whole runs, whose profile is ours to take.
+WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                 "distributed.worker.profile.enabled": False,
+                 "distributed.admin.system-monitor.gil.enabled": False}
 
 
 @dataclass(frozen=True)
@@ -150,8 +160,7 @@ def _client(opts: EngineOptions, say: Callable[[str], None]) -> Iterator[Any]:
                           "dashboard_address": dashboard, "silence_logs": logging.ERROR}
     if processes:
         kw.update(host="127.0.0.1", scheduler_port=0, worker_dashboard_address=None)
-    with dask.config.set({"distributed.scheduler.allowed-failures": opts.retries,
-                          "distributed.admin.system-monitor.gil.enabled": False}):
+    with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": opts.retries}):
         with _sigint_ignored():
             cluster = LocalCluster(**kw)
         try:

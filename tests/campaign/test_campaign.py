@@ -62,7 +62,9 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Any:
     from distributed import Client, LocalCluster
 
     os.environ["AGISIM_REPLAY_CACHE"] = str(tmp_path_factory.mktemp("downloads"))  # inherited by the workers
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    from agisim_replay.campaign.engine import WORKER_CONFIG
+
+    with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": 1}):
         lc = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
                           dashboard_address=None, worker_dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(lc)
