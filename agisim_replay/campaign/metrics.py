@@ -96,7 +96,10 @@ def validate(opts: dict[str, Any], ch: ImuChunk, cfg: Any, source: Any, describe
     out: dict[str, Any] = {f"validate.{k}": float(run.rmse[k]) for k in RMSE_KEYS}
     out["validate.t_start_s"] = float(run.errors.t_s[0])
     out["validate.t_end_s"] = float(run.errors.t_s[-1])
-    events = dict(described.get("events") or {}) or detect_events(ch.t_s, ch.platform.v_n, ch.platform.C_b_n)
+    # marked instants: a scenario's own (JSBSim: name -> s), else found in the truth (a log's
+    # "events" are the estimator resets it removed, a list, not instants of the flight)
+    named = described.get("events")
+    events = dict(named) if isinstance(named, dict) and named else detect_events(ch.t_s, ch.platform.v_n, ch.platform.C_b_n)
     out.update({f"validate.event.{k}_s": float(v) for k, v in events.items()})
     return out, {"_validation": run}
 

@@ -72,27 +72,44 @@ class _Recording:
         self.exhausted = False
         self.description: dict[str, Any] = {}
         self.attrs: dict[str, Any] = {}
+        self.warnings: list[str] = []  # what the source said while it was made and read
 
 
 class _RecordingSource(TruthSource):
     """Passes a fresh source through and records what it yields."""
 
-    def __init__(self, inner: TruthSource, rec: _Recording) -> None:
+    def __init__(self, inner: TruthSource, rec: _Recording, lines: list[str]) -> None:
         super().__init__(inner.spec, inner.options)
         self.inner = inner
         self.rec = rec
+        self.lines = lines  # the run's warnings so far (the source's are kept for its replays)
+
+    def _next(self, it: Iterator[Any]) -> Any:
+        n = len(self.lines)
+        try:
+            return next(it)
+        finally:
+            self.rec.warnings.extend(self.lines[n:])
 
     def segments(self) -> Iterator[Segment]:
-        for seg in self.inner.segments():
+        segs = iter(self.inner.segments())
+        while True:
+            try:
+                seg = self._next(segs)
+            except StopIteration:
+                break
             pieces: list[Trajectory] = []
             done = [False]
             self.rec.segments.append((seg.t0_ns, seg.label, pieces, done))
-            yield Segment(t0_ns=seg.t0_ns, pieces=self._record(seg.pieces, pieces, done), label=seg.label)
+            yield Segment(t0_ns=seg.t0_ns, pieces=self._record(iter(seg.pieces), pieces, done), label=seg.label)
         self.rec.exhausted = True
 
-    @staticmethod
-    def _record(it: Iterator[Trajectory], store: list[Trajectory], done: list[bool]) -> Iterator[Trajectory]:
-        for p in it:
+    def _record(self, it: Iterator[Trajectory], store: list[Trajectory], done: list[bool]) -> Iterator[Trajectory]:
+        while True:
+            try:
+                p = self._next(it)
+            except StopIteration:
+                break
             store.append(p)
             yield p
         done[0] = True
@@ -138,7 +155,8 @@ class _ReplaySource(TruthSource):
 
 class SourceCache:
     """The truth sources of a worker's last runs, keyed by everything that decides what the
-    pipeline reads from them: spec, source options, IMU rate and the --start/--duration window."""
+    pipeline reads from them: spec, the options the source gets (IMU rate and accelerometer
+    range included) and the --start/--duration window."""
 
     def __init__(self, entries: int) -> None:
         self.entries = entries
@@ -152,24 +170,30 @@ class SourceCache:
             ident: list[int] = [st.st_size, st.st_mtime_ns, st.st_ino]
         except (OSError, ValueError):
             ident = []
-        return json.dumps([cfg.source, ident, cfg.source_options, cfg.imu_rate_hz, cfg.start_s, cfg.duration_s],
+        from ..pipeline import run_source_options
+
+        return json.dumps([cfg.source, ident, run_source_options(cfg), cfg.start_s, cfg.duration_s],
                           sort_keys=True, default=str)
 
-    def source_for(self, cfg: Any, attrs: tuple[str, ...]) -> tuple[TruthSource, _Recording | None]:
-        """(source to run, recording to store with :meth:`keep` when the run succeeds)."""
+    def source_for(self, cfg: Any, attrs: tuple[str, ...], lines: list[str]) -> tuple[TruthSource, _Recording | None]:
+        """(source to run, recording to store with :meth:`keep` when the run succeeds). ``lines``:
+        the run's warnings; a replay adds those its source gave when it was first read."""
         from ..pipeline import make_run_source
 
         k = self.key(cfg)
         rec = self._store.get(k)
         if rec is not None and all(a in rec.attrs for a in attrs):
             self._store.move_to_end(k)
+            lines.extend(rec.warnings)
             return _ReplaySource(cfg.source, cfg.source_options, rec), None
+        n = len(lines)
         inner = make_run_source(cfg)
         rec = _Recording()
+        rec.warnings.extend(lines[n:])
         for a in attrs:  # read before the run: a source may drop its parsed data on close
             got = getattr(inner, a, None)
             rec.attrs[a] = _constant(got()) if callable(got) else got
-        return _RecordingSource(inner, rec), rec
+        return _RecordingSource(inner, rec, lines), rec
 
     def keep(self, cfg: Any, rec: _Recording, description: dict[str, Any]) -> None:
         if self.entries <= 0:
@@ -263,7 +287,7 @@ def execute(spec: RunSpec, out_dir: str | None, return_chunk: bool = False) -> d
         if cfg.source.startswith(URL_SCHEMES):
             cfg.source = local_copy(cfg.source)
         cache = source_cache()
-        source, rec = cache.source_for(cfg, source_attrs(spec.metrics))
+        source, rec = cache.source_for(cfg, source_attrs(spec.metrics), handler.lines)
         collector = Collector(keep=needs_chunk(spec.metrics) or return_chunk)
         summary = run(cfg, sinks=[*make_sinks(cfg), collector], source=source)
         chunk = concat_chunks(collector.chunks) if collector.chunks else None
