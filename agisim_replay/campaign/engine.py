@@ -155,7 +155,7 @@ def _client(opts: EngineOptions, say: Callable[[str], None]) -> Iterator[Any]:
         return
     workers = default_workers() if opts.workers is None else opts.workers
     processes = workers > 0
-    dashboard = opts.dashboard if opts.dashboard and _has_bokeh() else None
+    dashboard = opts.dashboard if opts.dashboard and processes and _has_bokeh() else None  # none in-process
     kw: dict[str, Any] = {"n_workers": max(workers, 1), "threads_per_worker": 1, "processes": processes,
                           "dashboard_address": dashboard, "silence_logs": logging.ERROR}
     if processes:
