@@ -160,6 +160,8 @@ def _client(opts: EngineOptions, say: Callable[[str], None]) -> Iterator[Any]:
                           "dashboard_address": dashboard, "silence_logs": logging.ERROR}
     if processes:
         kw.update(host="127.0.0.1", scheduler_port=0, worker_dashboard_address=None)
+    if dashboard is None:  # the scheduler's HTTP server (health, metrics) runs anyway: not on 8787
+        kw["scheduler_kwargs"] = {"dashboard_address": "127.0.0.1:0"}
     with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": opts.retries}):
         with _sigint_ignored():
             cluster = LocalCluster(**kw)
@@ -185,10 +187,15 @@ def _has_bokeh() -> bool:
     return True
 
 
+def _scheduler_has_dashboard() -> bool:
+    """On the scheduler: whether it serves the bokeh dashboard (its HTTP server always runs)."""
+    return "distributed.dashboard.scheduler" in sys.modules
+
+
 def _dashboard(client: Any) -> str:
     """', dashboard http://…/status' when the scheduler runs one."""
     try:
-        if client.scheduler_info(n_workers=0).get("services", {}).get("dashboard"):
+        if client.run_on_scheduler(_scheduler_has_dashboard):
             return f", dashboard {client.dashboard_link}"
     except Exception:  # pragma: no cover - informative only
         pass
