@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
+from ..adapters.sinks._files import AtomicFile
 from ..errors import SinkError, UsageError
 from .engine import CampaignProgress, EngineOptions, dask_client, run_specs, stderr_log
 from .journal import JOURNAL, JournalWriter, read_journal
@@ -76,9 +77,9 @@ def prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> dict[str, dic
 def write_manifest(out: Path, plan: Plan) -> None:
     data = {"version": __version__, "plan": plan.path, "runs": len(plan.runs), "axes": plan.axes,
             "outputs": [o.lstrip(".") for o in plan.outputs], "metrics": plan.metrics, "base": plan.base}
-    tmp = out / (MANIFEST + ".partial")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
-    os.replace(tmp, out / MANIFEST)
+    f = AtomicFile(out / MANIFEST, overwrite=True)
+    f.prepare().write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
+    f.commit()
 
 
 def run_campaign(plan: Plan, out: str | os.PathLike[str], engine: EngineOptions, *, resume: bool = False,

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import html
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..adapters.sinks._files import AtomicFile
 from ..errors import SinkError
 from ..validation.report import _page, _table_html
 from .results import _numeric, describe
@@ -119,12 +119,11 @@ def write_report(folder: Path, *, title: str, facts: list[tuple[str, str]], rows
                                                       for r in failed[:200]])]
     body.append('<p>One row per run: <a href="results.csv">results.csv</a>, '
                 '<a href="results.parquet">results.parquet</a>.</p>')
-    page = folder / "index.html"
-    tmp = page.with_name(page.name + ".partial")
+    page = AtomicFile(folder / "index.html", overwrite=True)
     try:
-        tmp.write_text(_page(title, "\n".join(body)), encoding="utf-8")
-        os.replace(tmp, page)
+        page.prepare().write_text(_page(title, "\n".join(body)), encoding="utf-8")
+        page.commit()
     except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise SinkError(f"cannot write the report {page}: {err.strerror or err}") from err
-    return page
+        page.discard()
+        raise SinkError(f"cannot write the report {page.path}: {err.strerror or err}") from err
+    return page.path

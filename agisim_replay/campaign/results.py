@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..adapters.sinks._files import AtomicFile
 from ..errors import SinkError
 
 FIXED = ("run", "key")
@@ -89,15 +89,14 @@ def write_tables(folder: Path, stem: str, table: Any) -> list[Path]:
     written = []
     for suffix, write in ((".parquet", lambda t, p: pq.write_table(t, p)),
                           (".csv", lambda t, p: pacsv.write_csv(t, p))):
-        final = folder / f"{stem}{suffix}"
-        tmp = final.with_name(final.name + ".partial")
+        out = AtomicFile(folder / f"{stem}{suffix}", overwrite=True)
         try:
-            write(table, str(tmp))
-            os.replace(tmp, final)
+            write(table, str(out.prepare()))
+            out.commit()
         except (OSError, ValueError) as err:
-            tmp.unlink(missing_ok=True)
-            raise SinkError(f"cannot write {final}: {err}") from err
-        written.append(final)
+            out.discard()
+            raise SinkError(f"cannot write {out.path}: {err}") from err
+        written.append(out.path)
     return written
 
 
