@@ -46,6 +46,13 @@ def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_pa
 
     path = tmp_path / "doc.toml"
     path.write_text(body, encoding="utf-8")
+    if re.search(r"^\[(matrix|base|run)[].]", body, re.M):  # a campaign plan (docs/campaigns.md)
+        from agisim_replay.campaign.plan import check_runs, load_plan
+
+        plan = load_plan(path)
+        check_runs(plan)  # every run's gimbal, IMU, outputs and metric options built
+        assert plan.runs
+        return
     data = load_config_file(str(path))
     cfg = RunConfig(**data)
     sim = Simulation(cfg)  # builds the source, the gimbal profile (its options checked) and the IMU model

@@ -38,6 +38,7 @@ PLACEHOLDERS: dict[str, tuple[str, str]] = {
     "log.ulg": ("shared", "px4_sitl_quad_takeoff.ulg"),
     "flight.ulg": ("shared", "px4_sitl_quad_takeoff.ulg"),
     "~/jsbsim-models": ("make", "jsbsim_root"),  # a user JSBSim root holding scripts/my_flight.xml
+    "sim.mcap.partial": ("make", "partial_mcap"),  # what a killed run leaves (docs/mcap.md)
 }
 
 #: substrings of a token that name hardware this machine has not -> what stands in for it
@@ -186,7 +187,27 @@ def make_jsbsim_root(where: Path) -> Path:
     return root
 
 
-MAKERS: dict[str, Callable[[Path], Path]] = {"jsbsim_root": make_jsbsim_root}
+def make_partial_mcap(where: Path) -> Path:
+    """``sim.mcap.partial`` as a run killed part-way leaves it: a real run's MCAP cut off in the
+    middle of a chunk (no summary, no footer, the last chunk incomplete)."""
+    from agisim_replay.cli import main
+
+    partial = where / "killed-run" / "sim.mcap.partial"  # its own folder: recover writes sim.mcap beside it
+    if not partial.exists():
+        partial.parent.mkdir()
+        whole = partial.parent / "whole-run.mcap"
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            rc = main(["synthetic:turn?duration=6", "--out", str(whole), "--quiet",
+                       "--sink-opt", "mcap.chunk_bytes=65536"])
+        if rc != 0:
+            raise RuntimeError(f"making {partial.name}: the run exited {rc}")
+        data = whole.read_bytes()
+        partial.write_bytes(data[: int(len(data) * 0.7)])
+        whole.unlink()
+    return partial
+
+
+MAKERS: dict[str, Callable[[Path], Path]] = {"jsbsim_root": make_jsbsim_root, "partial_mcap": make_partial_mcap}
 
 
 @contextlib.contextmanager
