@@ -259,8 +259,30 @@ def _lookup(spec: str, table: dict[str, tuple[str, str, str]], group: str, role:
     return _load(target, extra, f"{role} {key}")
 
 
+def _check_content(spec: str, key: str | None, table: dict[str, tuple[str, str, str]]) -> None:
+    """A log file's content must agree with its suffix (formats told by their first bytes)."""
+    path = spec.split("?", 1)[0]
+    if key is not None and not key.startswith("."):
+        return  # a scheme, not a file
+    if not os.path.isfile(path) or os.path.getsize(path) == 0:
+        return  # the source reports a missing or empty file
+    from .adapters.sources import sniff
+
+    if key is not None:
+        if key in sniff.SUFFIX_KIND and table[key] == SOURCES.get(key):  # built-in, not a plug-in's
+            sniff.expect(path, sniff.SUFFIX_KIND[key])
+        return
+    fmt = sniff.FORMATS.get(sniff.sniff_file(path).kind or "")
+    if fmt is not None and fmt.suffix:
+        raise UsageError(f"unknown source {spec!r} (known: {', '.join(sorted(table))}); "
+                         f"it looks like {fmt.name} (rename it {fmt.suffix})")
+
+
 def make_source(spec: str, options: dict[str, Any]) -> TruthSource:
-    """Build the truth source for ``spec`` (scheme or file suffix)."""
+    """Build the truth source for ``spec`` (scheme or file suffix; a log file's content must
+    agree with its suffix, see :mod:`agisim_replay.adapters.sources.sniff`)."""
+    table = {**SOURCES, **_entry_point_table("agisim_replay.sources")}
+    _check_content(spec, _key_for(spec, table), table)
     cls = _lookup(spec, SOURCES, "agisim_replay.sources", "source")
     return cls(spec, options)  # type: ignore[no-any-return]
 

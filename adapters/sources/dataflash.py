@@ -53,6 +53,7 @@ import numpy as np
 from agisim_replay.errors import SourceError, UsageError
 
 from . import _logcommon as lc
+from . import sniff
 
 _STRUCT_TO_NP = {
     "Q": "<u8", "q": "<i8", "i": "<i4", "I": "<u4", "h": "<i2", "H": "<u2", "b": "i1",
@@ -97,10 +98,7 @@ class DataflashFile:
             from pymavlink import DFReader
         except ImportError as err:  # pragma: no cover - dependency of the package
             raise SourceError("reading .bin logs needs pymavlink (pip install pymavlink)") from err
-        with open(path, "rb") as fh:
-            head = fh.read(3)
-        if head != b"\xa3\x95\x80":  # every DataFlash log starts with the FMT of FMT
-            raise SourceError(f"{path}: not an ArduPilot DataFlash log (no FMT message at the start)")
+        sniff.expect(path, "dataflash")  # every DataFlash log starts with the FMT of FMT
         try:
             with quiet_fds():
                 reader = DFReader.DFReader_binary(path, zero_time_base=False)

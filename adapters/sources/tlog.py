@@ -48,6 +48,7 @@ import numpy as np
 from agisim_replay.errors import SourceError
 
 from . import _logcommon as lc
+from . import sniff
 
 GRAVITY_MSS = 9.80665  #: ArduPilot's GRAVITY_MSS, used by RAW_IMU/SCALED_IMU's mg
 
@@ -81,6 +82,44 @@ _BOOT_FIELD = {
 }
 
 
+#: Reception times (s) of neighbouring messages within this of each other confirm each other
+STAMP_CONFIRM_S = 1.0
+#: Largest reception time (µs) kept: 2**62 µs is ~146 000 years, far beyond any clock
+STAMP_MAX_US = float(2**62)
+
+
+def repair_stamps_us(t_us: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Reception times (µs, float (N,), file order) with damaged ones repaired.
+
+    The 8-byte time stamps of a tlog are not covered by the MAVLink checksum, so a damaged
+    byte there gives a whole message a wild time (up to 2**64 µs). A logger writes messages
+    in reception order, so a time stamp is *confirmed* when a file neighbour is within
+    :data:`STAMP_CONFIRM_S` of it (a real clock step persists and confirms itself); an
+    unconfirmed one outside [previous confirmed - 1 s, next confirmed + 1 s] is damaged and
+    takes the previous confirmed time (the next one at the start). Returns (times as int64
+    µs, mask of usable ones — finite and within [0, 2**62] µs —, number repaired).
+    """
+    t = np.asarray(t_us, dtype=float).copy()
+    n = len(t)
+    tol = STAMP_CONFIRM_S * 1e6
+    fixed = 0
+    if n >= 2:
+        near = np.abs(np.diff(t)) <= tol
+        conf = np.r_[near, False] | np.r_[False, near]
+        idx = np.arange(n)
+        prev_i = np.maximum.accumulate(np.where(conf, idx, -1))  # last confirmed at or before k
+        next_i = np.minimum.accumulate(np.where(conf, idx, n)[::-1])[::-1]  # first at or after k
+        has_p, has_n = prev_i >= 0, next_i < n
+        tp = np.where(has_p, t[np.clip(prev_i, 0, n - 1)], np.nan)
+        tn = np.where(has_n, t[np.clip(next_i, 0, n - 1)], np.nan)
+        with np.errstate(invalid="ignore"):
+            bad = ~conf & (has_p | has_n) & ((has_p & ~(t >= tp - tol)) | (has_n & ~(t <= tn + tol)))
+        t[bad] = np.where(has_p, tp, tn)[bad]
+        fixed = int(np.sum(bad))
+    ok = np.isfinite(t) & (t >= 0.0) & (t <= STAMP_MAX_US)
+    return np.where(ok, t, 0.0).astype(np.int64), ok, fixed
+
+
 class TlogFile:
     """All wanted messages of a tlog as arrays: ``msgs[type]`` -> dict of field arrays.
 
@@ -91,6 +130,9 @@ class TlogFile:
     def __init__(self, path: str) -> None:
         self.path = path
         self.size = lc.check_file(path, "MAVLink telemetry log")
+        start = sniff.expect(path, "tlog")
+        if start.start_missing:
+            lc.log.warning("%s: the start of the file is missing: %s; reading from there", path, start.detail)
         try:
             from pymavlink import mavutil
         except ImportError as err:  # pragma: no cover
@@ -100,6 +142,7 @@ class TlogFile:
         prev_env, prev_dialect = os.environ.get("MAVLINK20"), mavutil.current_dialect
         os.environ["MAVLINK20"] = "1"
         rows: dict[str, list[tuple[Any, ...]]] = {k: [] for k in _WANT}
+        stamps: list[float] = []  # reception time (s) of every message, in file order
         self.params: dict[str, float] = {}
         self.n_messages = 0
         consumed = 0
@@ -108,6 +151,7 @@ class TlogFile:
             with contextlib.redirect_stderr(noise), contextlib.redirect_stdout(noise):
                 conn = mavutil.mavlink_connection(path, dialect="ardupilotmega", robust_parsing=True)
                 try:
+                    conn.f.seek(start.offset)
                     while True:
                         msg = conn.recv_msg()
                         if msg is None:
@@ -116,11 +160,12 @@ class TlogFile:
                         if typ == "BAD_DATA":
                             continue
                         self.n_messages += 1
+                        stamps.append(msg._timestamp)
                         consumed = conn.f.tell()
                         want = _WANT.get(typ)
                         if want is not None:
                             rows[typ].append(
-                                (int(round(msg._timestamp * 1e6)), msg.get_srcSystem(), self.n_messages)
+                                (self.n_messages, msg.get_srcSystem(), self.n_messages)
                                 + tuple(getattr(msg, f, 0) for f in want)
                             )
                         elif typ == "PARAM_VALUE":
@@ -140,15 +185,24 @@ class TlogFile:
                                                               "ATTITUDE_QUATERNION")):
             raise SourceError(f"{path}: not a MAVLink telemetry log (no HEARTBEAT, position or attitude messages)")
         self.truncated_at = consumed if self.size - consumed > 0 else None
+        t_us, ok, self.repaired_stamps = repair_stamps_us(np.round(np.asarray(stamps, dtype=float) * 1e6))
+        if self.repaired_stamps:
+            lc.log.warning("%s: %d reception time stamp(s) out of line with their neighbours (damaged bytes?) "
+                           "replaced by the previous message's", path, self.repaired_stamps)
+        if not np.all(ok):
+            lc.log.warning("%s: %d message(s) without a usable reception time stamp dropped", path, int(np.sum(~ok)))
         self.msgs: dict[str, dict[str, np.ndarray]] = {}
         for typ, rr in rows.items():
             if not rr:
                 continue
             cols = list(zip(*rr, strict=True))
-            tab = {"_t_us": np.asarray(cols[0], dtype=np.int64), "_sys": np.asarray(cols[1]),
-                   "_seq": np.asarray(cols[2], dtype=np.int64)}
+            seq = np.asarray(cols[2], dtype=np.int64)
+            keep = ok[seq - 1]
+            if not np.any(keep):
+                continue
+            tab = {"_t_us": t_us[seq - 1][keep], "_sys": np.asarray(cols[1])[keep], "_seq": seq[keep]}
             for f, col in zip(_WANT[typ], cols[3:], strict=True):
-                tab[f] = np.asarray(col, dtype=float)
+                tab[f] = np.asarray(col, dtype=float)[keep]
             self.msgs[typ] = tab
 
     def count(self, typ: str) -> int:

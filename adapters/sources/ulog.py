@@ -49,6 +49,7 @@ import numpy as np
 from agisim_replay.errors import InputError, SourceError
 
 from . import _logcommon as lc
+from . import sniff
 
 _TOPICS = ["vehicle_attitude", "vehicle_local_position", "vehicle_global_position",
            "vehicle_gps_position", "sensor_combined", "gimbal_device_attitude_status", "estimator_status",
@@ -83,6 +84,7 @@ class UlogSource(lc.LogSource):
         self.name = self.path
         self.opts = lc.parse_options(options, self.OWN)
         lc.check_file(self.path, "PX4 ULog")
+        sniff.expect(self.path, "ulog")
         try:
             from pyulog import ULog
         except ImportError as err:  # pragma: no cover
