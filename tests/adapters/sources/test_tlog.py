@@ -296,3 +296,73 @@ def test_gimbal_source_profile_replays_the_mount_angles(tmp_path: Path) -> None:
     np.testing.assert_allclose(ch.gimbal_rad, np.tile(expected, (len(ch), 1)), atol=1e-9)
     C_bI_n = euler_to_dcm(ch.imu.rpy_rad[len(ch) // 2])
     np.testing.assert_allclose(dcm_to_euler(C_bI_n)[:2], [0.0, math.radians(-30)], atol=1e-6)
+
+
+# ---------------------------------------------------------------- damaged time stamps
+SAMPLE = Path(__file__).resolve().parents[3] / "samples" / "c310_paper.tlog"
+SHARED_TLOG = Path(__file__).resolve().parents[3] / ".." / "shared" / "logs" / "quadplane_sitl_ap310.tlog"
+
+
+def tlog_records(data: bytes) -> list[tuple[int, int]]:
+    """(offset, message id) of every record of a clean tlog (8-byte stamp + v1/v2 packet)."""
+    out, o = [], 0
+    while o + 10 <= len(data):
+        magic, length = data[o + 8], data[o + 9]
+        if magic == 0xFE:
+            out.append((o, data[o + 13]))
+            o += 8 + 8 + length
+        else:
+            assert magic == 0xFD
+            out.append((o, int.from_bytes(data[o + 15:o + 18], "little")))
+            o += 8 + 12 + length + (13 if data[o + 10] & 1 else 0)
+    return out
+
+
+@pytest.mark.parametrize("path", [SAMPLE, pytest.param(SHARED_TLOG, marks=pytest.mark.skipif(
+    not SHARED_TLOG.is_file(), reason=f"shared log {SHARED_TLOG} not found"))], ids=lambda p: p.name)
+def test_flipped_time_stamp_bytes_keep_every_message(path: Path, tmp_path: Path,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
+    """Regression: a flipped top bit of a tlog time stamp (not covered by the MAVLink CRC) gave
+    ``OverflowError: Python int too large to convert to C long`` in TlogFile."""
+    data = path.read_bytes()
+    recs = tlog_records(data)
+    gpi_at = [o for o, mid in recs if mid == 33]  # GLOBAL_POSITION_INT
+    att_at = [o for o, mid in recs if mid == 30]  # ATTITUDE
+    bad = bytearray(data)
+    bad[gpi_at[len(gpi_at) // 2]] ^= 0x80  # + 2**63 µs: beyond int64
+    bad[att_at[len(att_at) // 3] + 1] ^= 0x40  # + 2**54 µs (571 years)
+    bad[att_at[2 * len(att_at) // 3] + 3] ^= 0x01  # +- 2**32 µs (72 min), up or down
+    flipped = tmp_path / "flipped.tlog"
+    flipped.write_bytes(bytes(bad))
+    clean = TlogSource(str(path), {})
+    with caplog.at_level(logging.WARNING, logger="agisim_replay"):
+        src = TlogSource(str(flipped), {})
+    assert [r.message for r in caplog.records if "time stamp" in r.message] == [
+        f"{flipped}: 3 reception time stamp(s) out of line with their neighbours (damaged bytes?) replaced by "
+        "the previous message's"]
+    # every message is kept, and the boot-stamped navigation streams are untouched
+    assert src.tl.n_messages == clean.tl.n_messages == len(recs)
+    for typ, tab in clean.tl.msgs.items():
+        assert len(src.tl.msgs[typ]["_t_us"]) == len(tab["_t_us"]), typ
+    assert src.t0_ns == clean.t0_ns
+    for name in ("pos", "vel", "att"):
+        a, b = getattr(src.nav, name), getattr(clean.nav, name)
+        np.testing.assert_array_equal(a.t_s, b.t_s)
+        np.testing.assert_array_equal(a.values, b.values)
+    assert len(list(src.segments())) == len(list(clean.segments()))
+
+
+def test_repair_stamps_keeps_real_clock_steps_and_gaps() -> None:
+    from agisim_replay.adapters.sources.tlog import repair_stamps_us
+
+    s = 1e6
+    t = np.r_[np.arange(10) * 0.1, 60 + np.arange(5) * 0.1, 30 + np.arange(5) * 0.1, 100.0, 200.0, 200.1] * s
+    t = np.round(t)
+    out, ok, n = repair_stamps_us(t)  # a gap, a clock step back, lone sparse messages: all real
+    assert n == 0 and ok.all() and np.array_equal(out, t.astype(np.int64))
+    spiky = t.copy()
+    spiky[4] = 2.0**64  # damaged: neither neighbour confirms it, out of order with both
+    spiky[0] = 9e17  # the first message: the next confirmed one says it is out of order
+    out, ok, n = repair_stamps_us(spiky)
+    assert n == 2 and ok.all()
+    assert out[4] == t[3] and out[0] == t[1]
