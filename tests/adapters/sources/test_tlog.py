@@ -8,13 +8,16 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("pymavlink")
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
 from agisim_replay.adapters.sources.tlog import TlogSource  # noqa: E402
+from helpers.logedit import tlog_records  # noqa: E402
 from pymavlink.dialects.v10 import ardupilotmega as mav1  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
 
@@ -303,21 +306,6 @@ SAMPLE = Path(__file__).resolve().parents[3] / "samples" / "c310_paper.tlog"
 SHARED_TLOG = Path(__file__).resolve().parents[3] / ".." / "shared" / "logs" / "quadplane_sitl_ap310.tlog"
 
 
-def tlog_records(data: bytes) -> list[tuple[int, int]]:
-    """(offset, message id) of every record of a clean tlog (8-byte stamp + v1/v2 packet)."""
-    out, o = [], 0
-    while o + 10 <= len(data):
-        magic, length = data[o + 8], data[o + 9]
-        if magic == 0xFE:
-            out.append((o, data[o + 13]))
-            o += 8 + 8 + length
-        else:
-            assert magic == 0xFD
-            out.append((o, int.from_bytes(data[o + 15:o + 18], "little")))
-            o += 8 + 12 + length + (13 if data[o + 10] & 1 else 0)
-    return out
-
-
 @pytest.mark.parametrize("path", [SAMPLE, pytest.param(SHARED_TLOG, marks=pytest.mark.skipif(
     not SHARED_TLOG.is_file(), reason=f"shared log {SHARED_TLOG} not found"))], ids=lambda p: p.name)
 def test_flipped_time_stamp_bytes_keep_every_message(path: Path, tmp_path: Path,
@@ -326,8 +314,9 @@ def test_flipped_time_stamp_bytes_keep_every_message(path: Path, tmp_path: Path,
     ``OverflowError: Python int too large to convert to C long`` in TlogFile."""
     data = path.read_bytes()
     recs = tlog_records(data)
-    gpi_at = [o for o, mid in recs if mid == 33]  # GLOBAL_POSITION_INT
-    att_at = [o for o, mid in recs if mid == 30]  # ATTITUDE
+    assert recs[-1][1] == len(data)
+    gpi_at = [o for o, _, mid in recs if mid == 33]  # GLOBAL_POSITION_INT
+    att_at = [o for o, _, mid in recs if mid == 30]  # ATTITUDE
     bad = bytearray(data)
     bad[gpi_at[len(gpi_at) // 2]] ^= 0x80  # + 2**63 µs: beyond int64
     bad[att_at[len(att_at) // 3] + 1] ^= 0x40  # + 2**54 µs (571 years)
