@@ -12,6 +12,12 @@ sample instants, and then both signals get the same zero-phase 2-pole Butterwort
 (``--lowpass``, default 5 Hz, at most 0.4x the recorded rate): the navigation solution carries
 no vibration above a few Hz.
 
+Logs have gaps (a logger paused, a link lost, a segment of the replay cut out): the recorded
+rate is the one of the median sample step, and every filter and window (the low-pass, the air
+and ground decision below) runs on each *stretch* on its own — recorded samples without a
+step over 3 median steps, inside one replayed segment — with that stretch's own median step.
+With less than 2 s of the recorded IMU inside the replay, compare refuses with one line.
+
 Statistics per axis (FRD IMU axes), for gyro (rad/s) and accelerometer (m/s²), separately on
 the ground and in the air, of d = recorded - simulated:
 ``bias`` = mean(d), ``rms`` = RMS of d - bias, ``corr`` = Pearson correlation of recorded and
@@ -61,6 +67,14 @@ ACC_SAT = 150.0  #: m/s², a 16 g accelerometer's range less margin
 GYRO_SAT = 34.0  #: rad/s, a 2000 deg/s gyro's range less margin
 IMPACT_XY = 49.0  #: m/s², 5 g across the body x-y plane: no lifting flight, an impact
 AIR_RATE = 0.05  #: rad/s, 2 s RMS of the navigation solution's rate above which a vehicle flies
+#: rad/s or m/s²: a signal whose SD is below this is constant (float rounding of values ~10 is
+#: ~1e-15; the finest real IMU resolution is ~1e-6): its correlation is null, not noise
+CONST_SD = 1e-9
+#: a step longer than this many median steps of the recorded IMU ends a stretch (a gap)
+GAP_STEPS = 3.0
+#: s of recorded IMU inside the replay that compare needs: the air/ground decision averages
+#: the rate over 2 s and keeps no air stretch shorter than 2 s
+MIN_OVERLAP_S = 2.0
 
 
 EXAMPLE = 'agisim-replay compare flight.bin --plot cmp.png --out aligned.csv'
@@ -133,10 +147,35 @@ def _drop_short(mask: np.ndarray, t: np.ndarray, min_s: float) -> np.ndarray:
     return out
 
 
+def _median_rate(t: np.ndarray) -> float:
+    """Sample rate (Hz) of ``t`` (s, increasing) from its median step: gaps do not move it."""
+    return 1.0 / float(np.median(np.diff(t)))
+
+
+def _moving_mean(x: np.ndarray, win: int) -> np.ndarray:
+    """Centred moving mean over ``win`` samples, zero beyond the ends (``np.convolve``'s
+    "same" window), of the length of ``x`` also when ``x`` is shorter than the window."""
+    lead = (win - 1) // 2
+    return np.convolve(x, np.ones(win) / win, mode="full")[lead:lead + len(x)]
+
+
+def _usable_recorded(imu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The recorded samples with finite values, in time order, repeated instants dropped."""
+    t = np.asarray(imu.t_s, float)
+    g = np.asarray(imu.gyro, float).reshape(len(t), 3)
+    a = np.asarray(imu.accel, float).reshape(len(t), 3)
+    ok = np.isfinite(t) & np.all(np.isfinite(g), axis=1) & np.all(np.isfinite(a), axis=1)
+    t, g, a = t[ok], g[ok], a[ok]
+    o = np.argsort(t, kind="stable")
+    o = o[np.r_[True, np.diff(t[o]) > 0]] if len(o) else o
+    return t[o], g[o], a[o]
+
+
 def recorded_rate_hz(imu: Any) -> float:
-    """Mean sample rate (Hz) of a recorded IMU."""
-    t_rec = np.asarray(imu.t_s, float)
-    return float((len(t_rec) - 1) / (t_rec[-1] - t_rec[0]))
+    """Sample rate (Hz) of a recorded IMU from the median step of its usable samples (a gap in
+    the log does not lower it); 0 with fewer than two."""
+    t = _usable_recorded(imu)[0]
+    return _median_rate(t) if len(t) > 1 else 0.0
 
 
 def align(source: Any, imu: Any, *, lowpass_hz: float = 5.0, rate_hz: float | None = None,
@@ -157,22 +196,44 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
                 air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[Aligned, dict[str, Any]]:
     """Put ``signals`` (``ch.true`` or ``ch.meas``: ImuSignals of the run ``ch``, simulated at
     ``rate`` Hz) and the recorded ``imu`` on the recorded instants; ``nav`` is the log's
-    navigation solution (None: the run's platform truth gives height and speed)."""
-    t_rec = np.asarray(imu.t_s, float)
-    fs_rec = recorded_rate_hz(imu)
+    navigation solution (None: the run's platform truth gives height and speed).
+
+    Rates, windows and filters come from each stretch (median step), never from the whole
+    span: a stretch is a run of recorded samples without a step above ``GAP_STEPS`` median
+    steps inside one replayed segment. Raises :class:`SourceError` when less than
+    ``MIN_OVERLAP_S`` of the recorded IMU overlaps the replay.
+    """
+    spec = getattr(nav, "name", None) or "the run"
+    t_all, gyr_all, acc_all = _usable_recorded(imu)
+    if len(t_all) < 2:
+        raise SourceError(f"{spec}: the recorded IMU {imu.name} has {len(t_all)} usable sample(s)")
+    fs_rec = _median_rate(t_all)
     dt = 1.0 / rate
     t_sim = ch.t_s - 0.5 * dt  # interval averages belong to the interval's middle
     gyro_sim = _per_run(signals.omega_ibI_bI, t_sim, dt, imu.lpf_gyro_hz, rate)
     acc_sim = _per_run(signals.f_ibI_bI, t_sim, dt, imu.lpf_accel_hz, rate)
-    # recorded instants covered by the simulation (not across a segment gap)
+    # recorded instants covered by the simulation (not across a segment gap), and which run
     runs = _runs(t_sim, 1.5 * dt)
-    inside = np.zeros(len(t_rec), bool)
-    for r in runs:
-        inside |= (t_rec >= t_sim[r][0]) & (t_rec <= t_sim[r][-1])
+    starts = np.array([t_sim[r][0] for r in runs])
+    ends = np.array([t_sim[r][-1] for r in runs])
+    run_of = np.searchsorted(starts, t_all, side="right") - 1
+    inside = (run_of >= 0) & (t_all <= ends[np.maximum(run_of, 0)])
+    if not np.any(inside):
+        raise SourceError(f"{spec}: the recorded IMU {imu.name} (t = {t_all[0]:.3f} to {t_all[-1]:.3f} s) does not "
+                          f"overlap the replayed navigation (t = {t_sim[0]:.3f} to {t_sim[-1]:.3f} s)")
     from ..adapters.sources._logcommon import interp_linear
 
-    t = t_rec[inside]
-    g_rec, a_rec = imu.gyro[inside], imu.accel[inside]
+    t, run_of = t_all[inside], run_of[inside]
+    gyr_raw, acc_raw = gyr_all[inside], acc_all[inside]
+    # stretches: continuous recorded samples inside one replayed segment
+    cut = (np.diff(t) > GAP_STEPS / fs_rec) | (np.diff(run_of) != 0)
+    edges = np.r_[0, np.flatnonzero(cut) + 1, len(t)]
+    stretches = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    overlap_s = float(sum(t[s][-1] - t[s][0] for s in stretches))
+    if overlap_s < MIN_OVERLAP_S:
+        raise SourceError(f"{spec}: only {overlap_s:.2f} s of the recorded IMU {imu.name} overlaps the replayed "
+                          f"navigation (compare needs at least {MIN_OVERLAP_S:g} s)")
+    g_rec, a_rec = gyr_raw.copy(), acc_raw.copy()
     g_sim = interp_linear(t_sim, gyro_sim, t)
     a_sim = interp_linear(t_sim, acc_sim, t)
     if nav is not None:  # the logged height and speed (the fit's height follows ∫v)
@@ -181,46 +242,43 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
     else:
         h = np.interp(t, t_sim, ch.platform.h_m)
         speed = np.interp(t, t_sim, np.linalg.norm(ch.platform.v_n, axis=1))
-    # common low-pass on both, per contiguous run of recorded samples
-    fc = min(lowpass_hz, 0.4 * fs_rec) if lowpass_hz and lowpass_hz > 0 else None
-    step = 3.0 * float(np.median(np.diff(t_rec)))
-    keep = np.zeros(len(t), bool)
-    b = a = None
-    if fc is not None:
-        b, a = butter(2, fc / (0.5 * fs_rec))
-    for r in _runs(t, step):
-        n = r.stop - r.start
-        if fc is None:
-            keep[r] = True
-            continue
-        if n < 16:
-            continue
-        pad = min(n - 1, 30)
-        for arr in (g_rec, g_sim, a_rec, a_sim):
-            arr[r] = filtfilt(b, a, arr[r], axis=0, padlen=pad)
-        keep[r] = True
-    # air / ground from the navigation solution; saturations excluded
-    # ground level: the lowest height within +-30 s (baro/GPS heights drift over minutes)
     from scipy.ndimage import minimum_filter1d
 
-    h_ground_t = minimum_filter1d(h, size=max(1, int(round(60.0 * fs_rec))) | 1, mode="nearest")
+    fc = min(lowpass_hz, 0.4 * fs_rec) if lowpass_hz and lowpass_hz > 0 else None
+    keep = np.zeros(len(t), bool)
+    air = np.zeros(len(t), bool)
+    change = np.zeros(len(t), bool)
+    h_ground_t = np.empty(len(t))
+    for r in stretches:
+        n = r.stop - r.start
+        fs = _median_rate(t[r]) if n > 1 else fs_rec
+        # common low-pass on both (zero phase), never across a gap
+        if fc is None:
+            keep[r] = True
+        elif n >= 16:
+            b, a = butter(2, min(fc, 0.4 * fs) / (0.5 * fs))
+            for arr in (g_rec, g_sim, a_rec, a_sim):
+                arr[r] = filtfilt(b, a, arr[r], axis=0, padlen=min(n - 1, 30))
+            keep[r] = True
+        # air / ground from the navigation solution; ground level: the lowest height within
+        # +-30 s (baro/GPS heights drift over minutes)
+        h_ground_t[r] = minimum_filter1d(h[r], size=max(1, int(round(60.0 * fs))) | 1, mode="nearest")
+        win = max(1, int(round(2.0 * fs)))
+        turning = np.sqrt(_moving_mean(np.sum(g_sim[r] ** 2, axis=1), win)) > AIR_RATE
+        air_r = (h[r] - h_ground_t[r] > air_height_m) | (speed[r] > air_speed_mps) | turning
+        air[r] = _drop_short(air_r, t[r], 2.0)
+        change[r] = np.r_[False, air[r][1:] != air[r][:-1]]
     h_ground = float(np.median(h_ground_t))
-    win = max(1, int(round(2.0 * fs_rec)))
-    w2 = np.convolve(np.sum(g_sim**2, axis=1), np.ones(win) / win, mode="same")
-    turning = np.sqrt(w2) > AIR_RATE
-    air = (h - h_ground_t > air_height_m) | (speed > air_speed_mps) | turning
-    air = _drop_short(air, t, 2.0)
-    change = np.r_[False, air[1:] != air[:-1]]
     margin = _grow(change, t, 1.0, 1.0)
-    acc_raw, gyr_raw = imu.accel[inside], imu.gyro[inside]
     sat = ((np.max(np.abs(acc_raw), axis=1) >= ACC_SAT) | (np.max(np.abs(gyr_raw), axis=1) >= GYRO_SAT)
            | (np.hypot(acc_raw[:, 0], acc_raw[:, 1]) >= IMPACT_XY))
     excluded = _grow(sat, t, 1.0, 2.0) | margin | ~keep
     al = Aligned(t, g_rec, g_sim, a_rec, a_sim, air & ~excluded, ~air & ~excluded)
+    n_unusable = len(np.asarray(imu.t_s)) - len(t_all)
     meta = {"sim_rate_hz": rate, "lowpass_hz": fc, "recorded_rate_hz": fs_rec,
             "gyro_delay_s": _gyro_delay(al),
             "ground_level_m": h_ground, "samples": {"air": int(al.air.sum()), "ground": int(al.ground.sum()),
-                                                   "excluded": int(excluded.sum() + (~inside).sum())}}
+                                                   "excluded": int(excluded.sum() + (~inside).sum() + n_unusable)}}
     return al, meta
 
 
@@ -262,8 +320,9 @@ def _stats(rec: np.ndarray, sim: np.ndarray) -> dict[str, Any]:
         bias = float(np.mean(d))
         rms = float(np.sqrt(np.mean((d - bias) ** 2)))
         sr, ss = float(np.std(rec[:, j])), float(np.std(sim[:, j]))
-        corr = float(np.corrcoef(rec[:, j], sim[:, j])[0, 1]) if sr > 0 and ss > 0 else None
-        out[ax] = {"bias": bias, "rms": rms, "corr": corr, "n": int(len(rec))}
+        corr = float(np.corrcoef(rec[:, j], sim[:, j])[0, 1]) if sr > CONST_SD and ss > CONST_SD else None
+        out[ax] = {k: (v if v is None or math.isfinite(v) else None)
+                   for k, v in (("bias", bias), ("rms", rms), ("corr", corr))} | {"n": int(len(rec))}
     return out
 
 

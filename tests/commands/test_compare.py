@@ -10,7 +10,9 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 pytest.importorskip("pymavlink")
@@ -129,3 +131,132 @@ def test_aligned_series_export_reproduces_the_statistics(biased_log: Path, tmp_p
     # the injected biases come back from the exported series alone
     assert np.mean(d["gyro_rec_x"][air] - d["gyro_sim_x"][air]) == pytest.approx(GYRO_BIAS[0], abs=2e-3)
     assert main(["compare", str(biased_log), "--out", str(out_csv)]) == 2  # never overwritten
+
+
+# ---------------------------------------------------------------- gaps and short overlaps
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
+from helpers.logedit import (  # noqa: E402
+    dataflash_fmt_end,
+    dataflash_index,
+    dataflash_time_us,
+    shift_times,
+)
+
+from agisim_replay.commands.compare import statistics  # noqa: E402
+from agisim_replay.errors import SourceError  # noqa: E402
+
+GAP_S = 628.0  # the gap of the real log in issue 13 (2.6 Hz instead of 25 Hz)
+BOOT_S = 100.0  # rocking_log's boot time of its first sample
+
+
+def _rebuild(data: bytes, index: list[tuple[int, int, str, bool]], keep: Any) -> bytes:
+    """The FMT block and the messages (offset, length, name, timed) that ``keep`` accepts."""
+    body = [data[o:o + n] for o, n, name, timed in index
+            if name != "FMT" and keep(name, dataflash_time_us(data, o) if timed else None)]
+    return data[:dataflash_fmt_end(data)] + b"".join(body)
+
+
+def _shifted(path: Path, out: Path, names: set[str] | None, from_s: float, delta_s: float) -> Path:
+    """A copy of a DataFlash log whose messages (of ``names``, or all but PARM) at or after
+    boot time ``from_s`` are moved by ``delta_s``."""
+    data = path.read_bytes()
+    fields = [(o + 3, "<Q") for o, _, name, timed in dataflash_index(path)
+              if timed and name != "PARM" and (names is None or name in names)
+              and dataflash_time_us(data, o) >= from_s * 1e6]
+    out.write_bytes(bytes(shift_times(data, fields, int(round(delta_s * 1e6)))))
+    return out
+
+
+def _concat(a: Any, b: Any) -> Any:
+    from agisim_replay.commands.compare import Aligned
+
+    return Aligned(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in Aligned.__dataclass_fields__))
+
+
+def test_a_gap_leaves_rates_filters_and_results_those_of_the_segments(tmp_path: Path) -> None:
+    whole = rocking_log(tmp_path / "whole.bin", duration_s=40.0, gyro_bias=GYRO_BIAS, accel_bias=ACCEL_BIAS)
+    cut_s = BOOT_S + 16.0  # in the middle of the rocking (8..24 s after the start): air on both sides
+    gappy = _shifted(whole, tmp_path / "gappy.bin", None, cut_s, GAP_S)
+    data, index = gappy.read_bytes(), dataflash_index(gappy)
+    first = tmp_path / "first.bin"
+    first.write_bytes(_rebuild(data, index, lambda name, t: t is None or name == "PARM" or t < cut_s * 1e6))
+    # the replay of the gappy log starts its second segment at the second ATT after the gap (the
+    # first one's NKF1/POS bracket spans the gap), so the second log starts there as well
+    t2_us = (cut_s + GAP_S) * 1e6
+    second = tmp_path / "second.bin"
+    second.write_bytes(_rebuild(data, index, lambda name, t: t is None or name == "PARM"
+                                or t >= t2_us + (5e4 if name == "ATT" else 0.0)))
+    res, al = compare_log(str(gappy))
+    res1, al1 = compare_log(str(first))
+    res2, al2 = compare_log(str(second))
+    # the rate is the recorded IMU's (50 Hz), not (n - 1) / span over the gap (~3 Hz), and so
+    # the 5 Hz low-pass is not capped
+    assert res["recorded_rate_hz"] == pytest.approx(50.0, rel=1e-6) and res["lowpass_hz"] == 5.0
+    assert res1["recorded_rate_hz"] == pytest.approx(50.0, rel=1e-6)
+    # every sample of the gappy log's comparison is the one of its own segment alone: filters and
+    # windows never reach across the gap
+    both = _concat(al1, al2)
+    for f in ("t_s", "gyro_rec", "acc_rec", "air", "ground"):
+        np.testing.assert_array_equal(getattr(al, f), getattr(both, f), err_msg=f)
+    # the same computation, differing in float rounding only (~1e-12: each file's own epoch)
+    for f in ("gyro_sim", "acc_sim"):
+        np.testing.assert_allclose(getattr(al, f), getattr(both, f), rtol=0, atol=1e-10, err_msg=f)
+    st, st2 = statistics(al), statistics(both)
+    for kind in ("gyro", "accel"):
+        for where in ("air", "ground"):
+            for ax in "xyz":
+                a, b = st[kind][where][ax], st2[kind][where][ax]
+                assert a["n"] == b["n"] and a["corr"] == pytest.approx(b["corr"], abs=1e-9)
+                assert a["bias"] == pytest.approx(b["bias"], abs=1e-10) and a["rms"] == pytest.approx(b["rms"], abs=1e-10)
+    assert res["samples"]["air"] == res1["samples"]["air"] + res2["samples"]["air"] > 500
+    for j, ax in enumerate("xyz"):
+        assert res["gyro"]["air"][ax]["bias"] == pytest.approx(GYRO_BIAS[j], abs=2e-3)
+        assert res["gyro"]["air"][ax]["corr"] > 0.999
+
+
+def test_an_imu_logged_in_short_bursts_compares(tmp_path: Path) -> None:
+    # every stretch of the recorded IMU is 1.2 s, shorter than the 2 s air/ground window (the
+    # moving mean once returned the window's length for such inputs: a traceback)
+    log = rocking_log(tmp_path / "whole.bin", duration_s=30.0, gyro_bias=GYRO_BIAS)
+    data, index = log.read_bytes(), dataflash_index(log)
+    bursts = tmp_path / "bursts.bin"
+    bursts.write_bytes(_rebuild(data, index, lambda name, t: name != "IMU" or (t / 1e6 - BOOT_S) % 3.0 < 1.2))
+    res, al = compare_log(str(bursts))
+    assert res["recorded_rate_hz"] == pytest.approx(50.0, rel=1e-6)
+    steps = np.diff(al.t_s)
+    assert steps.max() > 1.7 and np.median(steps) == pytest.approx(0.02)
+    # no air stretch survives (each is < 2 s); the ground biases still come back
+    assert res["samples"]["air"] == 0 and res["samples"]["ground"] > 200
+    for j, ax in enumerate("xyz"):
+        assert res["gyro"]["ground"][ax]["bias"] == pytest.approx(GYRO_BIAS[j], abs=2e-3)
+    json.dumps(res, allow_nan=False)
+
+
+@pytest.mark.parametrize("shift_s,words", [
+    (38.1, r"only 1\.\d\d s of the recorded IMU IMU\[0\] overlaps the replayed navigation "
+           r"\(compare needs at least 2 s\)"),
+    (39.6, r"only 0\.\d\d s of the recorded IMU IMU\[0\] overlaps"),
+    (100.0, r"the recorded IMU IMU\[0\] \(t = 200\.200 to \d+\.\d+ s\) does not overlap the replayed "
+            r"navigation \(t = 100\.\d+ to 139\.\d+ s\)"),
+])
+def test_short_or_no_overlap_is_a_one_line_refusal(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                  shift_s: float, words: str) -> None:
+    log = rocking_log(tmp_path / "log.bin", duration_s=40.0)  # nav 100.0..139.9 s, IMU 100.2..139.8 s
+    late = _shifted(log, tmp_path / "late.bin", {"IMU"}, 0.0, shift_s)
+    with pytest.raises(SourceError, match=words):
+        compare_log(str(late))
+    assert main(["compare", str(late), "--json"]) == 1
+    io = capsys.readouterr()
+    assert io.out == "" and len(io.err.strip().splitlines()) == 1
+
+
+def test_a_log_all_on_the_ground_gives_null_air_statistics(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    log = rocking_log(tmp_path / "ground.bin", duration_s=7.0)  # the rocking starts at 8 s
+    assert main(["compare", str(log), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["samples"]["air"] == 0 and out["samples"]["ground"] > 200
+    for kind in ("gyro", "accel"):
+        assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0} for ax in "xyz")
+    # at rest the simulated gyro is the constant earth rate: no correlation to speak of
+    assert all(out["gyro"]["ground"][ax]["corr"] is None for ax in "xyz")
