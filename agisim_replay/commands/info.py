@@ -5,6 +5,10 @@
 unfinished ``*.partial``) is scanned record by record instead, and the report says so. For a
 CSV or NPZ table: rows, rate, time span, segments, the column groups it holds and the ranges
 of the signals, gimbal angles and errors.
+
+A topic's rate is the one while it was being sent (:func:`rate_within_segments`): a gap, such as
+the one between two replayed segments of a log, does not lower it. The message log times come
+from the chunks' message indexes (no chunk is decompressed), or from the scan.
 """
 
 from __future__ import annotations
@@ -13,12 +17,16 @@ import argparse
 import datetime as _dt
 import json
 import os
+import struct
 import sys
 from typing import Any
+
+import numpy as np
 
 from ..errors import InputError
 
 MAGIC = b"\x89MCAP0\r\n"
+MESSAGE_INDEX_OPCODE = 0x07
 #: Log times above this are taken as ns since the Unix epoch (after 1973); below, a stream
 #: clock without a real epoch.
 _EPOCH_MIN_NS = 100_000_000 * 1_000_000_000
@@ -56,6 +64,7 @@ def _scan(f: Any) -> dict[str, Any]:
     counts: dict[int, int] = {}
     first: dict[int, int] = {}
     last: dict[int, int] = {}
+    times: dict[int, list[int]] = {}
     metadata: dict[str, dict[str, str]] = {}
     truncated = False
     try:
@@ -68,6 +77,7 @@ def _scan(f: Any) -> dict[str, Any]:
                 counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
                 first.setdefault(rec.channel_id, rec.log_time)
                 last[rec.channel_id] = rec.log_time
+                times.setdefault(rec.channel_id, []).append(rec.log_time)
             elif isinstance(rec, Metadata):
                 metadata[rec.name] = dict(rec.metadata)
     except Exception:  # noqa: BLE001 - a cut-off file ends in a broken record
@@ -78,21 +88,75 @@ def _scan(f: Any) -> dict[str, Any]:
         "counts": counts,
         "first": first,
         "last": last,
+        "times": times,
         "metadata": metadata,
         "truncated": truncated,
     }
 
 
 
-def _topic_row(ch: Any, schema: Any, n: int, span_s: float) -> dict[str, Any]:
-    """One topic line of the report: names, encodings, count and mean rate over ``span_s``."""
+#: a step between messages longer than this many median steps is a gap (a new segment)
+GAP_STEPS = 3.0
+
+
+def rate_within_segments(t_ns: np.ndarray) -> float | None:
+    """Message rate (Hz) of a topic while it was being sent: its log times (ns) are cut into
+    segments where a step exceeds :data:`GAP_STEPS` median steps, and the rate is the count
+    over the duration summed over the segments ((n - 1) / span for a stream without gaps;
+    a gap, e.g. between two replayed segments, neither counts as time nor lowers the rate).
+    None for fewer than two messages or no time between them."""
+    t = np.sort(np.asarray(t_ns, dtype=np.int64))
+    if len(t) < 2:
+        return None
+    step = np.diff(t)
+    pos = step[step > 0]
+    if len(pos) == 0:
+        return None
+    inside = step <= GAP_STEPS * float(np.median(pos))
+    span_s = float(np.sum(step[inside])) * 1e-9
+    return float(np.sum(inside)) / span_s if span_s > 0 else None
+
+
+def _index_log_times(f: Any, summary: Any) -> dict[int, np.ndarray] | None:
+    """Log times (ns) of every message per channel from the chunks' message indexes (read
+    without decompressing any chunk), or None when the file has no message indexes."""
+    parts: dict[int, list[np.ndarray]] = {}
+    for ci in summary.chunk_indexes:
+        if not ci.message_index_offsets:
+            return None
+        for cid, offset in ci.message_index_offsets.items():
+            f.seek(offset)
+            opcode, _, _, nbytes = struct.unpack("<BQHI", f.read(15))
+            if opcode != MESSAGE_INDEX_OPCODE:
+                return None
+            pairs = np.frombuffer(f.read(nbytes), dtype="<u8").reshape(-1, 2)
+            parts.setdefault(cid, []).append(pairs[:, 0].astype(np.int64))
+    return {cid: np.concatenate(v) for cid, v in parts.items()}
+
+
+def _log_times(f: Any, summary: Any) -> dict[int, np.ndarray]:
+    """Log times (ns) per channel: message indexes, else every message read in turn."""
+    times = _index_log_times(f, summary)
+    if times is not None:
+        return times
+    from mcap.reader import make_reader
+
+    f.seek(0)
+    lists: dict[int, list[int]] = {}
+    for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+        lists.setdefault(channel.id, []).append(message.log_time)
+    return {cid: np.asarray(v, dtype=np.int64) for cid, v in lists.items()}
+
+
+def _topic_row(ch: Any, schema: Any, n: int, log_times_ns: np.ndarray) -> dict[str, Any]:
+    """One topic line of the report: names, encodings, count and rate (within segments)."""
     return {
         "topic": ch.topic,
         "schema": schema.name if schema else "",
         "schema_encoding": schema.encoding if schema else "",
         "message_encoding": ch.message_encoding,
         "count": n,
-        "rate_hz": (n - 1) / span_s if span_s > 0 and n > 1 else None,
+        "rate_hz": rate_within_segments(log_times_ns),
     }
 
 def describe_table(path: str) -> dict[str, Any]:
@@ -189,9 +253,10 @@ def describe(path: str) -> dict[str, Any]:
             st = summary.statistics
             start, end = st.message_start_time, st.message_end_time
             span = (end - start) * 1e-9 if st.message_count else 0.0
+            times = _log_times(f, summary)
             for cid, ch in sorted(summary.channels.items()):
                 topics.append(_topic_row(ch, summary.schemas.get(ch.schema_id),
-                                         st.channel_message_counts.get(cid, 0), span))
+                                         st.channel_message_counts.get(cid, 0), times.get(cid, np.zeros(0))))
             comp = sorted({c.compression or "none" for c in summary.chunk_indexes})
             out.update(
                 summary=True,
@@ -212,8 +277,8 @@ def describe(path: str) -> dict[str, Any]:
             start = min(starts) if starts else None
             end = max(ends) if ends else None
             for cid, ch in sorted(sc["channels"].items()):
-                span_c = (sc["last"].get(cid, 0) - sc["first"].get(cid, 0)) * 1e-9
-                topics.append(_topic_row(ch, sc["schemas"].get(ch.schema_id), sc["counts"].get(cid, 0), span_c))
+                topics.append(_topic_row(ch, sc["schemas"].get(ch.schema_id), sc["counts"].get(cid, 0),
+                                         np.asarray(sc["times"].get(cid, []), dtype=np.int64)))
             metadata = sc["metadata"]
             out.update(
                 summary=False,

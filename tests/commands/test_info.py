@@ -105,3 +105,56 @@ def test_info_reads_csv_and_npz_outputs(tmp_path, capsys, suffix):
     assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "rows:      500 at 100 Hz" in text and "pointing error" in text
+
+
+# ---------------------------------------------------------------- gaps
+def test_rate_within_segments_ignores_gaps_and_counts_bursts() -> None:
+    import numpy as np
+
+    from agisim_replay.commands.info import rate_within_segments
+
+    ns = 1_000_000_000
+    steady = np.arange(0, 10 * ns, ns // 50)  # 50 Hz for 10 s
+    gappy = np.r_[steady, steady + 628 * ns]  # the same again after a 628 s gap
+    assert rate_within_segments(steady) == pytest.approx(50.0, rel=1e-12)
+    assert rate_within_segments(gappy) == pytest.approx(50.0, rel=1e-12)
+    # (n - 1) / span over the gap, the old rate: 2000 messages in 648 s, 3.1 Hz
+    assert (len(gappy) - 1) / ((gappy[-1] - gappy[0]) / ns) < 3.2
+    # two messages per instant (e.g. two sensors at one stamp) count twice
+    assert rate_within_segments(np.repeat(steady, 2)) == pytest.approx(100.0, rel=1e-2)
+    assert rate_within_segments(np.array([5])) is None and rate_within_segments(np.array([7, 7])) is None
+
+
+def test_rates_of_a_replay_with_a_gap_are_the_rates_while_it_ran(tmp_path) -> None:
+    """A DataFlash log with a 600 s hole replays as two segments into one MCAP: info's rates
+    are the configured ones, in the summary and in a scan of the unfinished file."""
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("pymavlink")
+    tests = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(tests / "adapters" / "sources"))
+    sys.path.insert(0, str(tests))
+    from helpers.logedit import dataflash_index, dataflash_time_us, shift_times
+    from test_dataflash import rocking_log
+
+    log = rocking_log(tmp_path / "whole.bin", duration_s=20.0)
+    data = log.read_bytes()
+    later = [(o + 3, "<Q") for o, _, name, timed in dataflash_index(log)
+             if timed and name != "PARM" and dataflash_time_us(data, o) >= 110_000_000]
+    gappy = tmp_path / "gappy.bin"
+    gappy.write_bytes(bytes(shift_times(data, later, 600_000_000)))
+    out = tmp_path / "gappy.mcap"
+    run(RunConfig(source=str(gappy), outputs=[str(out)], imu_rate_hz=RATE, quiet=True))
+    d = describe(str(out))
+    assert d["duration_s"] > 600.0
+    topics = {t["topic"]: t for t in d["topics"]}
+    assert topics["/imu/data"]["rate_hz"] == pytest.approx(RATE, rel=1e-9)
+    for name, rate in (("/imu/truth", 50), ("/gnss/fix", 10), ("/tf", 50)):
+        assert topics[name]["rate_hz"] == pytest.approx(rate, rel=0.02), name
+    cut = tmp_path / "cut.mcap"
+    raw = out.read_bytes()
+    cut.write_bytes(raw[: int(len(raw) * 0.9)])
+    scanned = {t["topic"]: t for t in describe(str(cut))["topics"]}
+    assert not describe(str(cut))["summary"]
+    assert scanned["/imu/data"]["rate_hz"] == pytest.approx(RATE, rel=1e-9)
