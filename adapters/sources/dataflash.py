@@ -54,6 +54,7 @@ from agisim_replay.errors import SourceError, UsageError
 
 from . import _logcommon as lc
 from . import sniff
+from ._columns import Columns
 
 _STRUCT_TO_NP = {
     "Q": "<u8", "q": "<i8", "i": "<i4", "I": "<u4", "h": "<i2", "H": "<u2", "b": "i1",
@@ -86,6 +87,18 @@ def quiet_fds() -> Iterator[None]:
         for fd, copy in saved:
             os.dup2(copy, fd)
             os.close(copy)
+
+
+_UNNAMED = "\0field"  #: dtype name of a field that its (damaged) FMT record does not name
+
+
+def _field_names(columns: list[str], n_fields: int) -> list[str]:
+    """Names of a message's ``n_fields`` fields from its FMT columns, as ``DFReader`` maps them:
+    column i names field i; a FMT damaged into more columns than fields has the extra ones
+    ignored, into fewer leaves fields unnamed; of a repeated name the last field wins."""
+    last = {c: i for i, c in enumerate(columns[:n_fields]) if c}
+    return [columns[i] if i < len(columns) and last.get(columns[i]) == i else f"{_UNNAMED}{i}"
+            for i in range(n_fields)]
 
 
 class DataflashFile:
@@ -137,7 +150,11 @@ class DataflashFile:
 
     def columns_of(self, name: str) -> list[str]:
         r = self.reader
-        return list(r.formats[r.name_to_id[name]].columns) if name in r.name_to_id else []
+        if name not in r.name_to_id:
+            return []
+        fmt = r.formats[r.name_to_id[name]]
+        n_fields = len(re.findall(r"[a-zA-Z]", fmt.msg_struct.lstrip("<>=")))
+        return [c for c in _field_names(list(fmt.columns), n_fields) if not c.startswith(_UNNAMED)]
 
     def _find_truncation(self) -> int | None:
         """Byte offset where a message is cut by the end of the file, or None."""
@@ -154,18 +171,19 @@ class DataflashFile:
         k = tail.find(b"\xa3\x95")
         return end + k if k >= 0 else None
 
-    def table(self, name: str, cols: list[str] | None = None) -> dict[str, np.ndarray]:
+    def table(self, name: str, cols: list[str] | None = None) -> Columns:
         """Columns of every complete message ``name`` as arrays, DFReader multipliers applied."""
         r = self.reader
         if name not in r.name_to_id:
-            return {}
+            return Columns(self.path, name, defined_by="FMT record")
         mtype = r.name_to_id[name]
         fmt = r.formats[mtype]
         offs = np.asarray(r.offsets[mtype], dtype=np.int64)
         offs = offs[offs + fmt.len <= self.size]
         parts = re.findall(r"(\d*)([a-zA-Z])", fmt.msg_struct.lstrip("<>="))
+        names = _field_names(fmt.columns, len(parts))
         dt_fields = []
-        for col, (num, ch) in zip(fmt.columns, parts, strict=True):
+        for col, (num, ch) in zip(names, parts, strict=True):
             if ch == "s":
                 dt_fields.append((col, f"S{int(num or 1)}"))
             else:
@@ -179,9 +197,9 @@ class DataflashFile:
         for a in range(0, len(offs), 1 << 16):  # gather in blocks: bounded index memory
             blk = offs[a:a + (1 << 16)]
             rec[a:a + len(blk)] = np.ascontiguousarray(self._raw[blk[:, None] + cols_idx]).view(dtype).reshape(len(blk))
-        out: dict[str, np.ndarray] = {}
-        for i, col in enumerate(fmt.columns):
-            if cols is not None and col not in cols:
+        out = Columns(self.path, name, defined_by="FMT record")
+        for i, col in enumerate(names):
+            if col.startswith(_UNNAMED) or (cols is not None and col not in cols):
                 continue
             v = rec[col]
             if v.dtype.kind == "S":
@@ -192,7 +210,7 @@ class DataflashFile:
                 v = v.astype(float)
                 v = v / (1.0 / mult) if 0.0 < mult < 1.0 else v * mult
             out[col] = v
-        if "TimeUS" not in out and "TimeMS" in fmt.columns:  # pre-2015 logs: ms since boot
+        if "TimeUS" not in out and "TimeMS" in names:  # pre-2015 logs: ms since boot
             out["TimeUS"] = rec["TimeMS"].astype(np.uint64) * np.uint64(1000)
         return out
 
@@ -200,6 +218,10 @@ class DataflashFile:
         t = self.table("PARM", ["Name", "Value"])
         out: dict[str, float] = {}
         if not t:
+            return out
+        if not {"Name", "Value"} <= set(t) or t["Name"].dtype.kind != "S":
+            lc.log.warning("%s: PARM messages unreadable (is their FMT record damaged?): replaying without "
+                           "the log's parameters", self.path)
             return out
         for name, val in zip(t["Name"], t["Value"], strict=True):
             key = name.split(b"\0", 1)[0].decode("ascii", "replace")
@@ -268,11 +290,10 @@ class DataflashSource(lc.LogSource):
             tab = self.df.table(name, ["TimeUS", "Status", "GMS", "GWk"])
             if tab:
                 break
-        if not tab or "GWk" not in tab:
+        if not tab or not {"TimeUS", "Status", "GMS", "GWk"} <= set(tab):
             return 0
         if "I" in self.df.columns_of("GPS"):
-            sel = self.df.table("GPS", ["I"])["I"] == 0
-            tab = {k: v[sel] for k, v in tab.items()}
+            tab = tab.where(self.df.table("GPS", ["I"])["I"] == 0)
         ok = (tab["Status"] >= 3) & (tab["GWk"] > 0)
         if not np.any(ok):
             return 0
@@ -280,7 +301,7 @@ class DataflashSource(lc.LogSource):
         boot = float(np.median(unix - _t(tab)[ok]))
         return int(round(boot * 1e6)) * 1000
 
-    def _instance(self, name: str, col: str, want: int | None) -> dict[str, np.ndarray]:
+    def _instance(self, name: str, col: str, want: int | None) -> Columns:
         tab = self.df.table(name)
         if not tab or col not in tab:
             return tab
@@ -288,8 +309,7 @@ class DataflashSource(lc.LogSource):
         pick = int(vals.min()) if want is None else want
         if pick not in vals:
             raise UsageError(f"{self.name}: {name} has no {col}={pick} (logged: {list(map(int, vals))})")
-        sel = tab[col] == pick
-        return {k: v[sel] for k, v in tab.items()}
+        return tab.where(tab[col] == pick)
 
     def _ekf_name(self) -> str:
         typ = self.params.get("AHRS_EKF_TYPE")

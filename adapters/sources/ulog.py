@@ -50,6 +50,7 @@ from agisim_replay.errors import InputError, SourceError
 
 from . import _logcommon as lc
 from . import sniff
+from ._columns import Columns
 
 _TOPICS = ["vehicle_attitude", "vehicle_local_position", "vehicle_global_position",
            "vehicle_gps_position", "sensor_combined", "gimbal_device_attitude_status", "estimator_status",
@@ -97,7 +98,7 @@ class UlogSource(lc.LogSource):
             raise SourceError(f"{self.path}: not a readable PX4 ULog ({lc.one_line(err)})") from err
         self.params: dict[str, float] = {k: float(v) for k, v in self.ulog.initial_parameters.items()
                                          if isinstance(v, int | float)}
-        self.topics = {d.name: d.data for d in self.ulog.data_list if d.multi_id == 0}
+        self.topics = {d.name: Columns(self.path, d.name, d.data) for d in self.ulog.data_list if d.multi_id == 0}
         self._set_clock()
         self.nav = self._nav()
         self.repair_nav()
