@@ -136,8 +136,8 @@ def test_aligned_series_export_reproduces_the_statistics(biased_log: Path, tmp_p
 # ---------------------------------------------------------------- gaps and short overlaps
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
 from helpers.logedit import (  # noqa: E402
-    dataflash_fmt_end,
     dataflash_index,
+    dataflash_select,
     dataflash_time_us,
     shift_times,
 )
@@ -147,13 +147,6 @@ from agisim_replay.errors import SourceError  # noqa: E402
 
 GAP_S = 628.0  # the gap of the real log in issue 13 (2.6 Hz instead of 25 Hz)
 BOOT_S = 100.0  # rocking_log's boot time of its first sample
-
-
-def _rebuild(data: bytes, index: list[tuple[int, int, str, bool]], keep: Any) -> bytes:
-    """The FMT block and the messages (offset, length, name, timed) that ``keep`` accepts."""
-    body = [data[o:o + n] for o, n, name, timed in index
-            if name != "FMT" and keep(name, dataflash_time_us(data, o) if timed else None)]
-    return data[:dataflash_fmt_end(data)] + b"".join(body)
 
 
 def _shifted(path: Path, out: Path, names: set[str] | None, from_s: float, delta_s: float) -> Path:
@@ -179,12 +172,12 @@ def test_a_gap_leaves_rates_filters_and_results_those_of_the_segments(tmp_path: 
     gappy = _shifted(whole, tmp_path / "gappy.bin", None, cut_s, GAP_S)
     data, index = gappy.read_bytes(), dataflash_index(gappy)
     first = tmp_path / "first.bin"
-    first.write_bytes(_rebuild(data, index, lambda name, t: t is None or name == "PARM" or t < cut_s * 1e6))
+    first.write_bytes(dataflash_select(data, index, lambda name, t: t is None or name == "PARM" or t < cut_s * 1e6))
     # the replay of the gappy log starts its second segment at the second ATT after the gap (the
     # first one's NKF1/POS bracket spans the gap), so the second log starts there as well
     t2_us = (cut_s + GAP_S) * 1e6
     second = tmp_path / "second.bin"
-    second.write_bytes(_rebuild(data, index, lambda name, t: t is None or name == "PARM"
+    second.write_bytes(dataflash_select(data, index, lambda name, t: t is None or name == "PARM"
                                 or t >= t2_us + (5e4 if name == "ATT" else 0.0)))
     res, al = compare_log(str(gappy))
     res1, al1 = compare_log(str(first))
@@ -220,7 +213,7 @@ def test_an_imu_logged_in_short_bursts_compares(tmp_path: Path) -> None:
     log = rocking_log(tmp_path / "whole.bin", duration_s=30.0, gyro_bias=GYRO_BIAS)
     data, index = log.read_bytes(), dataflash_index(log)
     bursts = tmp_path / "bursts.bin"
-    bursts.write_bytes(_rebuild(data, index, lambda name, t: name != "IMU" or (t / 1e6 - BOOT_S) % 3.0 < 1.2))
+    bursts.write_bytes(dataflash_select(data, index, lambda name, t: name != "IMU" or (t / 1e6 - BOOT_S) % 3.0 < 1.2))
     res, al = compare_log(str(bursts))
     assert res["recorded_rate_hz"] == pytest.approx(50.0, rel=1e-6)
     steps = np.diff(al.t_s)
@@ -260,3 +253,40 @@ def test_a_log_all_on_the_ground_gives_null_air_statistics(tmp_path: Path,
         assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0} for ax in "xyz")
     # at rest the simulated gyro is the constant earth rate: no correlation to speak of
     assert all(out["gyro"]["ground"][ax]["corr"] is None for ax in "xyz")
+
+
+SHARED_HOVER = Path(__file__).resolve().parents[2] / ".." / "shared" / "logs" / "copter_real_ap36dev_hover.bin"
+
+
+@pytest.mark.shared_logs
+@pytest.mark.skipif(not SHARED_HOVER.is_file(), reason=f"shared log {SHARED_HOVER} not found")
+def test_a_real_log_made_gappy_compares_like_its_segments(tmp_path: Path) -> None:
+    """The real copter hover log with its second half moved 628 s later (the gap of issue 13)."""
+    data, index = SHARED_HOVER.read_bytes(), dataflash_index(SHARED_HOVER)
+    imu_t = [dataflash_time_us(data, o) for o, _, name, timed in index if timed and name == "IMU"]
+    cut_us = 0.5 * (imu_t[0] + imu_t[-1])
+    gappy = _shifted(SHARED_HOVER, tmp_path / "gappy.bin", None, cut_us / 1e6, GAP_S)
+    gdata, gindex = gappy.read_bytes(), dataflash_index(gappy)
+    first = tmp_path / "first.bin"
+    first.write_bytes(dataflash_select(gdata, gindex, lambda name, t: t is None or name == "PARM" or t < cut_us))
+    second = tmp_path / "second.bin"
+    second.write_bytes(dataflash_select(gdata, gindex, lambda name, t: t is None or name == "PARM"
+                                        or t >= cut_us + GAP_S * 1e6))
+    res, al = compare_log(str(gappy))
+    _, al1 = compare_log(str(first))
+    _, al2 = compare_log(str(second))
+    # 25 Hz IMU (README); (n - 1) / span over the 628 s gap would be ~7 Hz and cap the low-pass
+    assert res["recorded_rate_hz"] == pytest.approx(25.0, rel=1e-3) and res["lowpass_hz"] == 5.0
+    # the first segment is sample for sample the first half alone
+    in1 = al.t_s <= al1.t_s[-1]
+    for f in ("t_s", "gyro_rec", "gyro_sim", "acc_rec", "acc_sim", "air", "ground"):
+        np.testing.assert_array_equal(getattr(al, f)[in1], getattr(al1, f), err_msg=f)
+    # the second too, but for where its fit starts (the replay drops the first attitude
+    # instant after the gap, whose EKF bracket spans it): 2 s in, within 1e-3 rad/s
+    common, i, j = np.intersect1d(al.t_s, al2.t_s, return_indices=True)
+    far = (common > al2.t_s[0] + 2.0) & (common < al2.t_s[-1] - 2.0)
+    assert far.sum() > 0.9 * len(al2.t_s)
+    np.testing.assert_allclose(al.gyro_sim[i][far], al2.gyro_sim[j][far], rtol=0, atol=1e-3)
+    np.testing.assert_array_equal(al.air[i][far], al2.air[j][far])
+    for ax in "xyz":  # measured 0.9983 / 0.9994 / 0.9961 (0.47 on z before the fix, per issue 13)
+        assert res["gyro"]["air"][ax]["corr"] > 0.99

@@ -12,6 +12,7 @@ A time field is (byte offset, struct format); :func:`shift_times` adds a µs del
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 TimeField = tuple[int, str]
@@ -104,3 +105,10 @@ def shift_times(data: bytes | bytearray, fields: list[TimeField], delta_us: int)
         (t,) = struct.unpack_from(kind, buf, at)
         struct.pack_into(kind, buf, at, (t + delta_us) % 2**64)
     return buf
+
+
+def dataflash_select(data: bytes, index: list[tuple[int, int, str, bool]], keep: Callable[[str, int | None], bool]) -> bytes:
+    """A DataFlash log of the FMT records and the messages that ``keep(name, TimeUS or None)``
+    accepts (``index`` from :func:`dataflash_index`), in file order."""
+    return b"".join(data[o:o + n] for o, n, name, timed in index
+                    if name == "FMT" or keep(name, dataflash_time_us(data, o) if timed else None))
