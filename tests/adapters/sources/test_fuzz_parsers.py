@@ -352,35 +352,19 @@ def _bases_of(bases: dict[str, Base], suffix: str) -> list[str]:
     return sorted(k for k, b in bases.items() if b.suffix == suffix)
 
 
-def _fuzz(bases: dict[str, Base], suffix: str, data: st.DataObject, modes: tuple[str, ...]) -> None:
+#: what each case runs: mostly the source through the pipeline, some the CLI, some compare
+MODES = {".tlog": ("simulate", "simulate", "cli", "compare"), ".bin": ("simulate", "simulate", "cli", "compare"),
+         ".ulg": ("simulate", "simulate", "cli", "compare"), ".csv": ("simulate", "cli")}
+
+
+@pytest.mark.parametrize("suffix", list(MODES))
+@settings(max_examples=28 * N_EXAMPLES, **FUZZ)
+@given(data=st.data())
+def test_fuzz(bases: dict[str, Base], suffix: str, data: st.DataObject) -> None:
     name = data.draw(st.sampled_from(_bases_of(bases, suffix)), label="base")
     ops = data.draw(OPS, label="ops")
-    mode = data.draw(st.sampled_from(modes), label="mode")
+    mode = data.draw(st.sampled_from(MODES[suffix]), label="mode")
     check(mutate(bases[name], ops), suffix, mode)
-
-
-@settings(max_examples=30 * N_EXAMPLES, **FUZZ)
-@given(data=st.data())
-def test_fuzz_tlog(bases: dict[str, Base], data: st.DataObject) -> None:
-    _fuzz(bases, ".tlog", data, ("simulate", "simulate", "cli", "compare"))
-
-
-@settings(max_examples=30 * N_EXAMPLES, **FUZZ)
-@given(data=st.data())
-def test_fuzz_dataflash(bases: dict[str, Base], data: st.DataObject) -> None:
-    _fuzz(bases, ".bin", data, ("simulate", "simulate", "cli", "compare"))
-
-
-@settings(max_examples=30 * N_EXAMPLES, **FUZZ)
-@given(data=st.data())
-def test_fuzz_ulog(bases: dict[str, Base], data: st.DataObject) -> None:
-    _fuzz(bases, ".ulg", data, ("simulate", "simulate", "cli", "compare"))
-
-
-@settings(max_examples=20 * N_EXAMPLES, **FUZZ)
-@given(data=st.data())
-def test_fuzz_csv(bases: dict[str, Base], data: st.DataObject) -> None:
-    _fuzz(bases, ".csv", data, ("simulate", "cli"))
 
 
 def test_every_base_replays(bases: dict[str, Base]) -> None:
