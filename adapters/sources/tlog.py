@@ -165,8 +165,7 @@ class TlogFile:
                         want = _WANT.get(typ)
                         if want is not None:
                             rows[typ].append(
-                                (self.n_messages, msg.get_srcSystem(), self.n_messages)
-                                + tuple(getattr(msg, f, 0) for f in want)
+                                (msg.get_srcSystem(), self.n_messages) + tuple(getattr(msg, f, 0) for f in want)
                             )
                         elif typ == "PARAM_VALUE":
                             self.params[str(msg.param_id)] = float(msg.param_value)
@@ -196,12 +195,12 @@ class TlogFile:
             if not rr:
                 continue
             cols = list(zip(*rr, strict=True))
-            seq = np.asarray(cols[2], dtype=np.int64)
+            seq = np.asarray(cols[1], dtype=np.int64)
             keep = ok[seq - 1]
             if not np.any(keep):
                 continue
-            tab = {"_t_us": t_us[seq - 1][keep], "_sys": np.asarray(cols[1])[keep], "_seq": seq[keep]}
-            for f, col in zip(_WANT[typ], cols[3:], strict=True):
+            tab = {"_t_us": t_us[seq - 1][keep], "_sys": np.asarray(cols[0])[keep], "_seq": seq[keep]}
+            for f, col in zip(_WANT[typ], cols[2:], strict=True):
                 tab[f] = np.asarray(col, dtype=float)[keep]
             self.msgs[typ] = tab
 
