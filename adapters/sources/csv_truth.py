@@ -90,6 +90,10 @@ class CsvTruthSource(TruthSource):
             bad = np.flatnonzero(~np.isfinite(cols[c]))
             if bad.size:
                 raise InputError(f"{self.path}: column {c} is not a finite number at data row {int(bad[0]) + 1}")
+        bad = np.flatnonzero(np.abs(cols["lat"]) > 0.5 * math.pi)
+        if bad.size:
+            raise InputError(f"{self.path}: latitude beyond ±90° at data row {int(bad[0]) + 1} "
+                             f"({math.degrees(float(cols['lat'][bad[0]])):.6g}°)")
         return cols, has_gimbal
 
     def segments(self) -> Iterator[Segment]:

@@ -51,3 +51,13 @@ def test_empty_and_binary_files_are_input_errors(tmp_path: Path) -> None:
     junk.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(InputError):
         simulate(str(junk))
+
+
+def test_a_latitude_beyond_the_pole_names_its_row(tmp_path: Path) -> None:
+    rows = _rows(100)
+    rows[41, 1] = 95.0  # lat_deg: a damaged or mis-scaled row
+    src = tmp_path / "truth.csv"
+    np.savetxt(src, rows, delimiter=",", comments="", fmt="%.17g",
+               header="t_s,lat_deg,lon_deg,h_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,pan_deg,tilt_deg,groll_deg")
+    with pytest.raises(InputError, match=r"latitude beyond ±90° at data row 42 \(95°\)"):
+        simulate(str(src), imu="none")
