@@ -282,6 +282,14 @@ def _case(path: str, mode: str) -> dict[str, Any]:
         result, _ = compare_log(path)
         json.dumps(result, allow_nan=False)
         return {"status": "ok", "nonfinite": []}
+    if mode == "_sleep":  # the harness's own tests: a hang, a dying C extension
+        import time
+
+        time.sleep(30.0)
+    if mode == "_killed":  # as a segfault in a C extension ends the process
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
     raise ValueError(mode)
 
 
@@ -299,7 +307,7 @@ def _child(conn: Any, path: str, mode: str) -> None:
     os._exit(0)
 
 
-def _run_in_child(data: bytes, suffix: str, mode: str) -> dict[str, Any]:
+def _run_in_child(data: bytes, suffix: str, mode: str, timeout_s: float = CASE_TIMEOUT_S) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="agisim-fuzz-") as tmp:
         path = os.path.join(tmp, "case" + suffix)
         with open(path, "wb") as fh:
@@ -310,7 +318,7 @@ def _run_in_child(data: bytes, suffix: str, mode: str) -> dict[str, Any]:
         proc.start()
         child.close()
         try:
-            if not parent.poll(CASE_TIMEOUT_S):
+            if not parent.poll(timeout_s):
                 proc.kill()
                 proc.join()
                 return {"status": "hang"}
@@ -365,6 +373,16 @@ def test_fuzz(bases: dict[str, Base], suffix: str, data: st.DataObject) -> None:
     ops = data.draw(OPS, label="ops")
     mode = data.draw(st.sampled_from(MODES[suffix]), label="mode")
     check(mutate(bases[name], ops), suffix, mode)
+
+
+def test_the_harness_tells_hangs_deaths_and_crashes() -> None:
+    assert _run_in_child(b"x", ".csv", "_sleep", timeout_s=1.0) == {"status": "hang"}
+    died = _run_in_child(b"x", ".csv", "_killed")
+    assert died["status"] == "died" and died["exitcode"] != 0
+    crash = _run_in_child(b"x", ".csv", "no such mode")
+    assert crash["status"] == "crash" and "ValueError: no such mode" in crash["traceback"]
+    with pytest.raises(AssertionError):
+        check(b"x", ".csv", "no such mode")
 
 
 def test_every_base_replays(bases: dict[str, Base]) -> None:
