@@ -150,7 +150,7 @@ def test_rates_of_a_replay_with_a_gap_are_the_rates_while_it_ran(tmp_path) -> No
     assert d["duration_s"] > 600.0
     topics = {t["topic"]: t for t in d["topics"]}
     assert topics["/imu/data"]["rate_hz"] == pytest.approx(RATE, rel=1e-9)
-    for name, rate in (("/imu/truth", 50), ("/gnss/fix", 10), ("/tf", 50)):
+    for name, rate in (("/imu/truth", 50), ("/platform/fix", 10), ("/tf", 50)):
         assert topics[name]["rate_hz"] == pytest.approx(rate, rel=0.02), name
     cut = tmp_path / "cut.mcap"
     raw = out.read_bytes()
