@@ -60,12 +60,10 @@ from typing import Any
 import numpy as np
 from scipy.signal import butter, filtfilt, lfilter, lfilter_zi
 
+from ..core.resets import violent_mask
 from ..errors import SinkError, SourceError, UsageError
 
 AXES = ("x", "y", "z")
-ACC_SAT = 150.0  #: m/s², a 16 g accelerometer's range less margin
-GYRO_SAT = 34.0  #: rad/s, a 2000 deg/s gyro's range less margin
-IMPACT_XY = 49.0  #: m/s², 5 g across the body x-y plane: no lifting flight, an impact
 AIR_RATE = 0.05  #: rad/s, 2 s RMS of the navigation solution's rate above which a vehicle flies
 #: rad/s or m/s²: a signal whose SD is below this is constant (float rounding of values ~10 is
 #: ~1e-15; the finest real IMU resolution is ~1e-6): its correlation is null, not noise
@@ -270,8 +268,7 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
         change[r] = np.r_[False, air[r][1:] != air[r][:-1]]
     h_ground = float(np.median(h_ground_t))
     margin = _grow(change, t, 1.0, 1.0)
-    sat = ((np.max(np.abs(acc_raw), axis=1) >= ACC_SAT) | (np.max(np.abs(gyr_raw), axis=1) >= GYRO_SAT)
-           | (np.hypot(acc_raw[:, 0], acc_raw[:, 1]) >= IMPACT_XY))
+    sat = violent_mask(gyr_raw, acc_raw)  # saturated or an impact: excluded with a margin
     excluded = _grow(sat, t, 1.0, 2.0) | margin | ~keep
     al = Aligned(t, g_rec, g_sim, a_rec, a_sim, air & ~excluded, ~air & ~excluded)
     n_unusable = len(np.asarray(imu.t_s)) - len(t_all)

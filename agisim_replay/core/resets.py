@@ -419,8 +419,13 @@ GYRO_SAT_RPS = 34.0
 IMPACT_XY_MPS2 = 49.0
 
 
+def violent_mask(gyro: Array, accel: Array) -> Array:
+    """(N,) bool: samples of a recorded IMU (gyro rad/s, accel m/s², body axes, (N, 3)) at
+    saturation on any axis or in an impact."""
+    sat = (np.max(np.abs(accel), axis=1) >= ACC_SAT_MPS2) | (np.max(np.abs(gyro), axis=1) >= GYRO_SAT_RPS)
+    return sat | (np.hypot(accel[:, 0], accel[:, 1]) >= IMPACT_XY_MPS2)
+
+
 def violent_instants(t_s: Array, gyro: Array, accel: Array) -> Array:
     """Instants (s) of a recorded IMU at saturation (any axis) or in an impact."""
-    sat = (np.max(np.abs(accel), axis=1) >= ACC_SAT_MPS2) | (np.max(np.abs(gyro), axis=1) >= GYRO_SAT_RPS)
-    impact = np.hypot(accel[:, 0], accel[:, 1]) > IMPACT_XY_MPS2
-    return np.asarray(t_s)[sat | impact]
+    return np.asarray(t_s)[violent_mask(gyro, accel)]
