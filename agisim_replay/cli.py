@@ -135,6 +135,10 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--quiet", "-q", action="store_true", default=None, help="no progress bar or notes")
     p.add_argument("--realtime", action="store_true", default=None, help="pace the stream to wall-clock time")
     p.add_argument("--speed", type=float, metavar="X", help="pace the stream at X times real time")
+    p.add_argument("--lead-in", type=float, dest="lead_in_s", metavar="S",
+                   help="hold the first state S seconds before the flight (default 30 with a SITL bridge, else 0)")
+    p.add_argument("--autopilot-imu", dest="autopilot_imu", metavar="SPEC",
+                   help="IMU a SITL bridge gets: body (default: its own, airframe-fixed), body:PRESET, or gimbal")
     g = p.add_argument_group("source options")
     g.add_argument("--truth", choices=["nav", "sim"], help="log truth: navigation solution (default) or simulator state (SITL logs)")
     g.add_argument("--max-gap", type=float, dest="max_gap_s", metavar="S", help="longest gap inside a segment (default 1 s)")
@@ -158,7 +162,8 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
 
 _TOP_KEYS = {f for f in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
                          "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "source_options",
-                         "gimbal_options", "geometry", "imu_options", "sink_options", "gnss")}
+                         "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "lead_in_s",
+                         "autopilot_imu", "imus")}
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -178,6 +183,8 @@ def check_config(data: dict[str, Any], origin: str) -> dict[str, Any]:
     named ``origin`` in messages; ``out`` is accepted for ``outputs``. Returns ``data``."""
     if "out" in data:
         data["outputs"] = data.pop("out")
+    if isinstance(data.get("imu"), list):  # [[imu]] tables: IMU instances (agisim_replay.instances)
+        data["imus"] = data.pop("imu")
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise UsageError(f"unknown config key(s) in {origin}: {', '.join(unknown)}")
@@ -193,7 +200,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     """RunConfig from the config file (if any) overridden by the command-line options."""
     data: dict[str, Any] = load_config_file(args.config) if args.config else {}
     for name in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
-                 "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed"):
+                 "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "lead_in_s", "autopilot_imu"):
         v = getattr(args, name)
         if v is not None:
             data[name] = v
@@ -223,7 +230,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     data["sink_options"] = sinks
     if not data.get("source"):
         raise UsageError("no source given (e.g. agisim-replay synthetic:turn --out demo.csv)")
-    if not data.get("outputs"):
+    if not data.get("outputs") and not any(isinstance(t, dict) and t.get("outputs") for t in data.get("imus", [])):
         raise UsageError("no output given (use --out TARGET)")
     return run_config(data)
 
@@ -309,7 +316,8 @@ def _main(argv: list[str]) -> int:
         return err.exit_code
     except KeyboardInterrupt as err:
         what = "terminated" if isinstance(err, Terminated) else "interrupted"
-        print(f"{PROG}: {what}; outputs were finalised with what was written", file=sys.stderr)
+        kept = getattr(err, "agisim_kept", "outputs were finalised with what was written")
+        print(f"{PROG}: {what}; {kept}", file=sys.stderr)
         return 143 if isinstance(err, Terminated) else 130
     except BrokenPipeError:
         return 1

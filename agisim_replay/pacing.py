@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -136,58 +136,92 @@ def paced(
     yield from _paced(chunks, speed, clock, sleep, batch_s, spin_s, max_gap_s, stats)
 
 
+class Schedule:
+    """Absolute wall-clock deadlines for stream times (the clock behind :func:`paced`).
+
+    A sample at stream time t is due at ``anchor_wall + (t - anchor_t) / speed + offset``: the
+    anchor is the clock at the first call of :meth:`deadlines`, ``offset`` the time the consumer
+    spent on the first release (its sinks open then, a peer may be awaited), so that set-up
+    never turns into a burst of late samples. A backward jump of the stream clock (a new segment)
+    or a forward one longer than ``max_gap_s`` re-anchors the schedule one nominal period after
+    the previous sample. Deadlines never accumulate sleeps, so nothing drifts.
+    """
+
+    def __init__(self, speed: float = 1.0, *, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0,
+                 max_gap_s: float | None = None, stats: PacingStats | None = None) -> None:
+        self.speed = check_speed(speed)
+        if spin_s < 0:
+            raise UsageError("spin_s must be >= 0")
+        self.clock, self.sleep, self.spin_s, self.max_gap_s, self.stats = clock, sleep, spin_s, max_gap_s, stats
+        self.anchor_wall: float | None = None
+        self.anchor_t = 0.0
+        self.last_t: float | None = None
+        self.offset = 0.0
+        self._first = True
+        self._released_at = 0.0
+
+    def deadlines(self, t_s: Array, step_s: float) -> Array:
+        """Deadlines (s of ``clock``, before the first-release offset) of the sample times
+        ``t_s`` (N,), consecutive with the previous call; ``step_s`` is the nominal period."""
+        t = np.asarray(t_s, dtype=float)
+        speed = self.speed
+        if self.anchor_wall is None:
+            self.anchor_wall, self.anchor_t = self.clock(), float(t[0])
+        else:
+            assert self.last_t is not None
+            jump = float(t[0]) - self.last_t
+            if jump < 0 or (self.max_gap_s is not None and jump > self.max_gap_s):
+                # re-anchor: the first sample of the new stretch is due one nominal period
+                # after the previous release would have been
+                self.anchor_wall = self.anchor_wall + (self.last_t - self.anchor_t) / speed + max(step_s, 0.0) / speed
+                self.anchor_t = float(t[0])
+        self.last_t = float(t[-1])
+        # within-chunk backward jumps are not expected (a segment's clock is monotonic);
+        # np.maximum.accumulate keeps the schedule monotonic if one ever appears
+        return self.anchor_wall + (np.maximum.accumulate(t) - self.anchor_t) / speed
+
+    def wait(self, due_s: float, n_samples: int) -> float:
+        """Sleep until deadline ``due_s`` (as :meth:`deadlines` gave it), never returning before
+        it; records the lateness of a release of ``n_samples``; returns the clock."""
+        due = due_s + self.offset
+        now = self.clock()
+        wait = due - now
+        if wait > self.spin_s:
+            self.sleep(wait - self.spin_s)
+            now = self.clock()
+        while now < due:
+            now = self.clock()
+        if self.stats is not None:
+            self.stats.record(now - due, n_samples)
+        self._released_at = now
+        return now
+
+    def consumed(self) -> None:
+        """The consumer is done with the release just made (the first one sets the offset)."""
+        if self._first:
+            self._first = False
+            self.offset += self.clock() - self._released_at
+
+
 def _paced(chunks: Iterable[ImuChunk], speed: float, clock: Callable[[], float],
            sleep: Callable[[float], None], batch_s: float, spin_s: float,
            max_gap_s: float | None, stats: PacingStats | None) -> Iterator[ImuChunk]:
-    anchor_wall: float | None = None
-    anchor_t = 0.0
-    last_t: float | None = None
-    first = True
+    sched = Schedule(speed, clock=clock, sleep=sleep, spin_s=spin_s, max_gap_s=max_gap_s, stats=stats)
     for chunk in chunks:
         n = len(chunk)
         if n == 0:
             continue
-        t = np.asarray(chunk.t_s, dtype=float)
-        if anchor_wall is None:
-            anchor_wall, anchor_t = clock(), float(t[0])
-        else:
-            assert last_t is not None
-            jump = float(t[0]) - last_t
-            if jump < 0 or (max_gap_s is not None and jump > max_gap_s):
-                # re-anchor: the first sample of the new stretch is due one nominal period
-                # after the previous release would have been
-                step = float(chunk.dt_s[0]) if len(chunk.dt_s) else 0.0
-                anchor_wall = anchor_wall + (last_t - anchor_t) / speed + max(step, 0.0) / speed
-                anchor_t = float(t[0])
-        # within-chunk backward jumps are not expected (a segment's clock is monotonic);
-        # np.maximum.accumulate keeps the schedule monotonic if one ever appears
-        deadlines = anchor_wall + (np.maximum.accumulate(t) - anchor_t) / speed
-        last_t = float(t[-1])
+        deadlines = sched.deadlines(chunk.t_s, float(chunk.dt_s[0]) if len(chunk.dt_s) else 0.0)
         i = 0
         while i < n:
             if batch_s > 0.0:
                 j = int(np.searchsorted(deadlines, deadlines[i] + batch_s, side="right"))
             else:
                 j = i + 1
-            due = float(deadlines[j - 1])
-            now = clock()
-            wait = due - now
-            if wait > spin_s:
-                sleep(wait - spin_s)
-                now = clock()
-            while now < due:
-                now = clock()
-            if stats is not None:
-                stats.record(now - due, j - i)
+            sched.wait(float(deadlines[j - 1]), j - i)
             yield chunk if (i == 0 and j == n) else chunk.take(slice(i, j))
-            if first:
-                # the schedule starts once the first release has been consumed: sinks open
-                # on the first chunk (a tcpin/udpin sink may wait for its peer) and that
-                # set-up must not turn into a burst of "late" samples afterwards
-                first = False
-                shift = clock() - now
-                anchor_wall += shift
-                deadlines = deadlines + shift
+            sched.consumed()
             i = j
 
 
@@ -199,7 +233,10 @@ class _Failure:
 _DONE = object()
 
 
-def prefetched(chunks: Iterable[ImuChunk], depth: int = 1) -> Generator[ImuChunk, None, None]:
+_T = TypeVar("_T")
+
+
+def prefetched(chunks: Iterable[_T], depth: int = 1) -> Generator[_T, None, None]:
     """Iterate ``chunks`` in a background thread, up to ``depth`` items ahead.
 
     Exceptions of the producer are re-raised in the consumer. Closing the returned generator

@@ -94,10 +94,39 @@ class ImuSink(ABC):
     "failed" (error: leave nothing half-written). It may return a one-line message for the user.
     """
 
-    #: True for sinks whose peer dictates the pace (SITL lockstep): never paced by --realtime.
+    #: True for sinks whose peer steps with each sample (SITL lockstep): ``--realtime`` paces
+    #: them sample by sample, and on an error the other outputs keep what they sent (see run()).
     lockstep: bool = False
     #: Name of this sink's table in the config (``[sink_options.<section>]``), e.g. "mcap".
     section: str = ""
+    #: The IMU mount this output takes when no ``[[imu]]`` instance names it: "gimbal" (the
+    #: payload IMU of the chain) or "body" (an autopilot's own IMU: the SITL bridges).
+    imu_mount: str = "gimbal"
+    #: True for outputs that hold several IMU instances at once (each under its own name):
+    #: they receive ``write_set`` instead of ``write``.
+    multi_imu: bool = False
+    #: False for outputs that only store (files): they receive each piece of the stream after
+    #: the live ones (links, peers) have been sent it (so an error keeps in them what was sent).
+    live: bool = True
+    #: Seconds of held first state this output asks for when the run does not set ``--lead-in``
+    #: (an autopilot's estimator aligns and its sensors calibrate while the vehicle is still).
+    lead_in_s: float = 0.0
+
+    def sensor_needs(self) -> dict[str, dict[str, Any]]:
+        """The sensor models (``mag``, ``baro``, ``airspeed``) this output reads from the chunks'
+        ``extra`` columns, with the options it sets on them; {} for none."""
+        return {}
+
+    def write_set(self, chunks: list[ImuChunk]) -> None:
+        """Consume one stretch of time of several IMU instances (``multi_imu`` outputs): one
+        chunk per instance, in the run's instance order, each named by ``ImuChunk.name``."""
+        for chunk in chunks:
+            self.write(chunk)
+
+    def samples_sent(self) -> int:
+        """Lockstep sinks: how many samples the peer has been sent in total (the pipeline
+        keeps the other outputs to exactly those when this sink fails)."""
+        return 0
 
     def __init__(self, target: str, options: dict[str, Any]) -> None:
         # options: the config table [sink_options.<section>] plus "overwrite" and "quiet";

@@ -133,6 +133,8 @@ class ImuChunk:
     gimbal_rad (N, 3)     pan, tilt, roll joint angles (rad)
     segment    int        index of the clean segment of the source this chunk belongs to
     extra      dict       optional named (N, ...) arrays (e.g. virtual GNSS, commanded angles)
+    name       str        the IMU instance these samples are of ("" when the run does not say;
+                          a run with several IMUs gives each chunk its instance's name)
     """
 
     t0_ns: int
@@ -145,6 +147,7 @@ class ImuChunk:
     gimbal_rad: Array
     segment: int = 0
     extra: dict[str, Array] = field(default_factory=dict)
+    name: str = ""
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -166,6 +169,7 @@ class ImuChunk:
             gimbal_rad=self.gimbal_rad[idx],
             segment=self.segment,
             extra={k: v[idx] for k, v in self.extra.items()},
+            name=self.name,
         )
 
     def time_ns(self) -> Array:
@@ -200,6 +204,7 @@ def concat_chunks(chunks: list[ImuChunk]) -> ImuChunk:
         gimbal_rad=cat(lambda c: c.gimbal_rad),
         segment=first.segment,
         extra={k: cat(lambda c, k=k: c.extra[k]) for k in first.extra},
+        name=first.name,
     )
 
 
@@ -250,6 +255,11 @@ class RunInfo:
     the white noise of f (m/s²) and omega (rad/s), (3,) each, for covariances;
     version: tool version; extra_fields: the ``ImuChunk.extra`` arrays every chunk of this run
     carries, name -> width (1 for (N,), 3 for (N, 3)), e.g. the virtual GNSS columns.
+    imu_name: the IMU instance this output carries (its first, when it carries several), and
+    imu: its description (name, mount "gimbal" | "body", preset, seed, stream, rate_hz, ...);
+    imus: the run info of every instance this output carries, in order, when it carries more
+    than one (an MCAP file with the autopilot's and the payload's IMU), else empty;
+    lead_in_s: seconds of held first state at the start of the stream (``--lead-in``).
     """
 
     t0_ns: int
@@ -262,3 +272,7 @@ class RunInfo:
     noise_omega_sd: Array
     version: str
     extra_fields: dict[str, int] = field(default_factory=dict)
+    imu_name: str = ""
+    imu: dict[str, Any] = field(default_factory=dict)
+    imus: list[RunInfo] = field(default_factory=list)
+    lead_in_s: float = 0.0

@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TYPED = ["agisim_replay/core", "agisim_replay/pipeline.py", "agisim_replay/plugins.py",
-         "agisim_replay/records.py", "agisim_replay/cli.py", "agisim_replay/pacing.py"]
+         "agisim_replay/records.py", "agisim_replay/cli.py", "agisim_replay/pacing.py", "agisim_replay/instances.py"]
 
 
 def test_ruff_is_clean() -> None:

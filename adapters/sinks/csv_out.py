@@ -23,6 +23,7 @@ class CsvSink(ImuSink):
     """``*.csv``: the whole run as one CSV table."""
 
     section = "csv"
+    live = False  # a file: each piece of the stream is written after the live outputs have it
 
     def __init__(self, target: str, options: dict[str, Any]) -> None:
         super().__init__(target, options)

@@ -38,7 +38,7 @@ from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks, is_live
+from .mcap_stream import RATE_DEFAULTS, PieceBuffer, ProfileOptions, TopicSet, blocks, is_live, set_blocks
 from .mcap_writer import McapFileWriter, MessageBatch
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -98,6 +98,8 @@ class McapSink(ImuSink):
     """Writes ``.mcap`` files (see the module docstring for options, topics and frames)."""
 
     section = "mcap"
+    live = False  # a file: each piece of the stream is written after the live outputs have it
+    multi_imu = True  # several IMU instances, each under /imu/<name>/
 
     def __init__(self, target: str, options: dict[str, Any]) -> None:
         super().__init__(target, options)
@@ -232,44 +234,83 @@ class McapSink(ImuSink):
                         "position, odom = map; tf map->odom->base_link->gimbal_pan->gimbal_tilt->"
                         "gimbal_roll->imu_link"
                     ),
+                    **self._imus_metadata(info),
                 },
             )
         except OSError as err:
             raise SinkError(f"cannot write {self.path}: {err.strerror or err}") from err
+
+    def _imus_metadata(self, info: RunInfo) -> dict[str, str]:
+        """Several IMUs: each instance (name, mount, preset, seed stream, rate, noise SDs) and
+        where its topics are; nothing for a file of one IMU (its record stays as it was)."""
+        if len(info.imus) < 2:
+            return {}
+        imus = [{**inf.imu, "topics": f"/imu/{inf.imu_name}/",
+                 "noise_f_sd": np.asarray(inf.noise_f_sd, dtype=float),
+                 "noise_omega_sd": np.asarray(inf.noise_omega_sd, dtype=float)} for inf in info.imus]
+        return {"imus": _dumps(imus)}
 
     # ------------------------------------------------------------------ write
     def write(self, chunk: ImuChunk) -> None:
         """Encode and write ``chunk``. Small pieces (a paced run hands over one sample at a
         time) are held until the stream enters the next ``chunk_s`` slot and then encoded as one
         block: the file gets the same chunks, at a fraction of the per-call cost."""
-        if self._writer is None or self._info is None:
+        if self._writer is None or self._info is None or self._set is None:
             raise SinkError("mcap sink: write() before open()")
+        if self._set.infos:  # a file of several IMUs: the chunk is one of them
+            self.write_set([chunk])
+            return
         if len(chunk) == 0:
             return
-        t_min = int(chunk.t0_ns) + int(round(float(np.min(chunk.t_s)) * 1e9))
+        self._check_times([chunk])
+        self._encode(self._held.add(chunk))
+
+    def write_set(self, chunks: list[ImuChunk]) -> None:
+        """Several IMU instances of one stretch of time (each chunk named by its instance),
+        encoded together: one time order for every topic of the file."""
+        if self._writer is None or self._info is None or self._set is None:
+            raise SinkError("mcap sink: write() before open()")
+        if not self._set.infos:  # a file of one IMU
+            for c in chunks:
+                self.write(c)
+            return
+        chunks = [c for c in chunks if len(c)]
+        if not chunks:
+            return
+        self._check_times(chunks)
+        try:
+            for part in set_blocks(chunks):
+                self._write_block(part)
+        except OSError as err:
+            raise SinkError(f"cannot write {self.path}: {err.strerror or err}") from err
+        except ValueError as err:  # an instance the file was not opened with
+            raise SinkError(f"mcap sink: {err}") from err
+
+    def _check_times(self, chunks: list[ImuChunk]) -> None:
+        t_min = min(int(c.t0_ns) + int(round(float(np.min(c.t_s)) * 1e9)) for c in chunks)
         if t_min < 0:
             raise SinkError(f"cannot write {self.path}: MCAP log times must be >= 0 ns, got {t_min}")
-        self._encode(self._held.add(chunk))
 
     def _encode(self, chunks: list[ImuChunk]) -> None:
         try:
             for chunk in chunks:
                 for block in blocks(chunk):
-                    self._write_block(block)
+                    self._write_block([block])
         except OSError as err:
             raise SinkError(f"cannot write {self.path}: {err.strerror or err}") from err
 
-    def _write_block(self, block: ImuChunk) -> None:
+    def _write_block(self, block: list[ImuChunk]) -> None:
         assert self._writer is not None and self._set is not None
-        enc = self._set.encode(block)
+        enc = self._set.encode_set(block)
         cid = self._channels
         # one stretch of time in two adds: close chunks only once both are in (time order)
         self._writer.add_sampled(enc.t_ns, [(cid[i], rows, rec) for i, rows, rec in enc.fixed], defer=True)
         self._writer.add_batches([MessageBatch(cid[i], t, p) for i, t, p in enc.other], defer=True)
         self._writer.maybe_flush()
-        t_ns = enc.t_ns
-        self._samples += len(block)
-        if len(block):
+        counted = self._set.samples_of(block)
+        if counted is not None and len(counted):
+            t_ns = counted.time_ns()
+            self._samples += len(counted)
             self._t_first = int(t_ns[0]) if self._t_first is None else self._t_first
             self._t_last = int(t_ns[-1])
 

@@ -11,7 +11,7 @@ not depend on how the stream is cut into blocks.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -19,7 +19,15 @@ import numpy as np
 from agisim_replay.errors import UsageError
 from agisim_replay.records import ImuChunk, concat_chunks
 
-from .mcap_topics import Derived, StreamState, Topic, foxglove_proto_topics, foxglove_topics, ros2_topics
+from .mcap_topics import (
+    IMU_FRAME,
+    Derived,
+    StreamState,
+    Topic,
+    foxglove_proto_topics,
+    foxglove_topics,
+    ros2_topics,
+)
 from .mcap_writer import MESSAGE_HEADER_SIZE
 
 PROFILES = ("ros2", "foxglove")
@@ -66,10 +74,13 @@ class ProfileOptions:
         return ProfileOptions(profile, encoding, {k: _as_rate(section, k, merged.get(k, v))
                                                   for k, v in RATE_DEFAULTS.items()})
 
-    def topics(self, info: Any) -> list[Topic]:
+    def topics(self, info: Any, imu_frame: str = IMU_FRAME) -> list[Topic]:
+        """The profile's topics for ``info``; ``imu_frame``: frame id of the ``/imu/*`` messages."""
         if self.profile == "ros2":
-            return ros2_topics(info)
-        return foxglove_proto_topics(info) if self.foxglove_encoding == "protobuf" else foxglove_topics(info)
+            return ros2_topics(info, imu_frame)
+        if self.foxglove_encoding == "protobuf":
+            return foxglove_proto_topics(info, imu_frame)
+        return foxglove_topics(info, imu_frame)
 
 
 def _as_rate(section: str, key: str, value: Any) -> float:
@@ -140,36 +151,104 @@ def _payloads(payload: Any) -> list[bytes]:
 
 
 class TopicSet:
-    """The topics of one run (rate 0: left out) with their decimation and the stream carry."""
+    """The topics of one run (rate 0: left out) with their decimation and the stream carry.
+
+    A run of several IMU instances (``info.imus``, two or more): each instance's own topics
+    under ``/imu/<name>/`` (its messages in frame ``imu_link`` when it is on the gimbal,
+    ``<name>_imu_link`` when fixed to the airframe), and the truth of the vehicle and the gimbal
+    (``/tf``, ``/platform/*``, ``/gimbal/*``, ``/gnss/fix``) once, from the first gimbal
+    instance (the first instance when none is on the gimbal); ``encode_set`` takes one block
+    per instance."""
 
     def __init__(self, info: Any, options: ProfileOptions) -> None:
         self.info = info
+        imus = list(getattr(info, "imus", None) or [])
+        self.infos: dict[str, Any] = {inf.imu_name: inf for inf in imus} if len(imus) > 1 else {}
+        self.primary = imus[0].imu_name if self.infos else ""
+        self.truth = next((inf.imu_name for inf in imus if inf.imu.get("mount") != "body"), self.primary)
         self.topics: list[tuple[Topic, _Decimator]] = []
-        for topic in options.topics(info):
+        self.owners: list[str | None] = []  # the instance each topic's messages come from
+        for topic, owner in self._owned_topics(options):
             rate = None if topic.rate_option is None else options.rates[topic.rate_option]
             if rate != 0:
-                self.topics.append((topic, _Decimator(rate, info.imu_rate_hz)))
+                rate_hz = (info if owner is None else self.infos[owner]).imu_rate_hz
+                self.topics.append((topic, _Decimator(rate, rate_hz)))
+                self.owners.append(owner)
         self.state = StreamState()
+        self.states = {name: StreamState() for name in self.infos}
+
+    def _owned_topics(self, options: ProfileOptions) -> list[tuple[Topic, str | None]]:
+        if not self.infos:
+            return [(t, None) for t in options.topics(self.info)]
+        out: list[tuple[Topic, str | None]] = []
+        for name, inf in self.infos.items():
+            frame = f"{name}_imu_link" if inf.imu.get("mount") == "body" else IMU_FRAME
+            for t in options.topics(inf, frame):
+                if t.topic.startswith("/imu/"):
+                    out.append((replace(t, topic=f"/imu/{name}/{t.topic[5:]}"), name))
+                elif name == self.truth:
+                    out.append((t, name))
+        return out
 
     def encode(self, block: ImuChunk) -> Encoded:
         """The messages of every topic for ``block`` (advances the decimation and carry)."""
+        if self.infos:
+            return self.encode_set([block])
         d = Derived(block, self.info, self.state)
-        t_ns = d.t_ns
-        out = Encoded(t_ns, [], [])
+        out = Encoded(d.t_ns, [], [])
         for i, (topic, dec) in enumerate(self.topics):
-            sel = dec.select(t_ns)  # advances the decimation state in any case
-            if topic.select is not None:
-                rows = topic.select(d)
-                if rows is not None:
-                    sel = rows
-            if sel.shape[0] == 0:
-                continue
-            if topic.fixed:
-                out.fixed.append((i, sel, topic.encode(d, sel)))
-            else:
-                out.other.append((i, t_ns[sel], topic.encode(d, sel)))
+            _add(out, i, topic, dec, d, None)
         d.remember()
         return out
+
+    def encode_set(self, blocks: list[ImuChunk]) -> Encoded:
+        """The messages of one stretch of several instances (one block each, named by
+        ``ImuChunk.name``), stamped on the union of their sample times."""
+        if not self.infos:
+            if len(blocks) != 1:
+                raise ValueError("a TopicSet of one IMU encodes one block at a time")
+            return self.encode(blocks[0])
+        derived: dict[str, Derived] = {}
+        # one map frame for the file, anchored at the first platform position of the truth's instance
+        for c in sorted(blocks, key=lambda c: c.name != self.truth):
+            state = self.states.get(c.name)
+            if state is None:
+                raise ValueError(f"IMU {c.name!r} was not announced at open()")
+            if state.map is None:
+                state.map = next((s.map for s in self.states.values() if s.map is not None), None)
+            derived[c.name] = Derived(c, self.infos[c.name], state)
+        t_all = np.unique(np.concatenate([d.t_ns for d in derived.values()]))
+        out = Encoded(t_all, [], [])
+        for i, ((topic, dec), owner) in enumerate(zip(self.topics, self.owners, strict=True)):
+            d = derived.get(owner or "")
+            if d is not None:
+                _add(out, i, topic, dec, d, t_all)
+        for d in derived.values():
+            d.remember()
+        return out
+
+    def samples_of(self, blocks: list[ImuChunk]) -> ImuChunk | None:
+        """The block of the run's first instance (what a file counts as its IMU samples)."""
+        if not self.infos:
+            return blocks[0] if blocks else None
+        return next((c for c in blocks if c.name == self.primary), None)
+
+
+def _add(out: Encoded, i: int, topic: Topic, dec: _Decimator, d: Derived, t_all: Array | None) -> None:
+    """Topic ``i``'s messages of block ``d`` into ``out``: its decimated (or selected) rows,
+    encoded; ``t_all``: the times ``out`` is stamped on when they are not ``d``'s own."""
+    sel = dec.select(d.t_ns)  # advances the decimation state in any case
+    if topic.select is not None:
+        rows = topic.select(d)
+        if rows is not None:
+            sel = rows
+    if sel.shape[0] == 0:
+        return
+    if topic.fixed:
+        rows_out = sel if t_all is None else np.searchsorted(t_all, d.t_ns[sel])
+        out.fixed.append((i, rows_out, topic.encode(d, sel)))
+    else:
+        out.other.append((i, d.t_ns[sel], topic.encode(d, sel)))
 
 
 class PieceBuffer:
@@ -212,3 +291,23 @@ def blocks(chunk: ImuChunk) -> list[ImuChunk]:
     if n <= BLOCK_SAMPLES:
         return [chunk]
     return [chunk.take(slice(s, min(n, s + BLOCK_SAMPLES))) for s in range(0, n, BLOCK_SAMPLES)]
+
+
+def set_blocks(chunks: list[ImuChunk]) -> list[list[ImuChunk]]:
+    """One stretch of several instances (``chunks``, one each) in pieces of at most
+    BLOCK_SAMPLES distinct sample times, cut at the same times in every instance."""
+    if max((len(c) for c in chunks), default=0) <= BLOCK_SAMPLES:
+        return [chunks]
+    t_all = np.unique(np.concatenate([c.t_s for c in chunks]))
+    out: list[list[ImuChunk]] = []
+    lo = -np.inf
+    for hi in [*t_all[BLOCK_SAMPLES - 1::BLOCK_SAMPLES].tolist(), np.inf]:
+        part = []
+        for c in chunks:
+            i, j = np.searchsorted(c.t_s, lo, side="right"), np.searchsorted(c.t_s, hi, side="right")
+            if j > i:
+                part.append(c.take(slice(int(i), int(j))))
+        if part:
+            out.append(part)
+        lo = hi
+    return out

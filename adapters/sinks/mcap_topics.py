@@ -270,10 +270,10 @@ def _has(info: Any, name: str) -> bool:
 
 
 # ====================================================================== ROS 2 (CDR)
-def _imu_layout() -> CdrEncoder:
+def _imu_layout(frame: str = IMU_FRAME) -> CdrEncoder:
     return (
         CdrLayout()
-        .header("stamp", IMU_FRAME)
+        .header("stamp", frame)
         .field("q", "f8", 4)
         .field("q_cov", "f8", 9)
         .field("w", "f8", 3)
@@ -284,8 +284,8 @@ def _imu_layout() -> CdrEncoder:
     )
 
 
-def _increments_layout() -> CdrEncoder:
-    return CdrLayout().header("stamp", IMU_FRAME).field("dt", "f8").field("dv", "f8", 3).field("dth", "f8", 3).build()
+def _increments_layout(frame: str = IMU_FRAME) -> CdrEncoder:
+    return CdrLayout().header("stamp", frame).field("dt", "f8").field("dv", "f8", 3).field("dth", "f8", 3).build()
 
 
 def _navsat_layout(frame: str = IMU_FRAME) -> CdrEncoder:
@@ -343,19 +343,20 @@ def _joint_layout() -> CdrEncoder:
     return lay.sequence_length(3).field("pos", "f8", 3).sequence_length(0).sequence_length(0).build()
 
 
-def ros2_topics(info: Any) -> list[Topic]:
+def ros2_topics(info: Any, imu_frame: str = IMU_FRAME) -> list[Topic]:
     """Topics of the ``ros2`` profile. Covariances: variances of the white noise (RunInfo) on
-    the diagonal for ``/imu/data``, the error model's for ``/gnss/fix``; zeros elsewhere."""
+    the diagonal for ``/imu/data``, the error model's for ``/gnss/fix``; zeros elsewhere.
+    ``imu_frame``: the frame id of the IMU's own messages (``/imu/*``)."""
     imu, inc, fix, tf, js, perr = (
-        _imu_layout(),
-        _increments_layout(),
+        _imu_layout(imu_frame),
+        _increments_layout(imu_frame),
         _navsat_layout(BASE_FRAME),
         _tf_layout(),
         _joint_layout(),
         _pointing_error_layout(),
     )
     gnss = _navsat_layout(gnss_frame(info))
-    odom_b, odom_i = _odom_layout(BASE_FRAME), _odom_layout(IMU_FRAME)
+    odom_b, odom_i = _odom_layout(BASE_FRAME), _odom_layout(imu_frame)
     var_w = np.diag(np.square(np.asarray(info.noise_omega_sd, dtype=float))).reshape(9)
     var_f = np.diag(np.square(np.asarray(info.noise_f_sd, dtype=float))).reshape(9)
     zeros9 = np.zeros(9)
@@ -448,12 +449,13 @@ def _render(template: str, t_ns: Array, cols: list[Array]) -> list[bytes]:
     return [(template % (s, ns, *r)).encode() for s, ns, r in zip(sec, nsec, rows.tolist(), strict=True)]
 
 
-def foxglove_topics(info: Any) -> list[Topic]:
-    """Topics of the ``foxglove`` profile (JSON encoding, JSON-schema schemas)."""
+def foxglove_topics(info: Any, imu_frame: str = IMU_FRAME) -> list[Topic]:
+    """Topics of the ``foxglove`` profile (JSON encoding, JSON-schema schemas); ``imu_frame`` as
+    for :func:`ros2_topics`."""
     imu_t = (
         "{"
         + _TS
-        + f',"frame_id":"{IMU_FRAME}","orientation":'
+        + f',"frame_id":"{imu_frame}","orientation":'
         + _Q
         + ',"angular_velocity":'
         + _V
@@ -612,14 +614,14 @@ def _topic_list(info: Any, profile: int, t: Callable[..., Topic], encoders: dict
 
 
 # ====================================================================== Foxglove (protobuf)
-def foxglove_proto_topics(info: Any) -> list[Topic]:
+def foxglove_proto_topics(info: Any, imu_frame: str = IMU_FRAME) -> list[Topic]:
     """Topics of the ``foxglove`` profile with ``foxglove_encoding=protobuf``: the same topics
     and fields as the JSON variant, protobuf messages with FileDescriptorSet schemas built from
     ``schemas/*/*.proto``."""
     from .mcap_proto import ProtoEncoder, ProtoLayout, descriptor_set
 
     def imu_build(lay: ProtoLayout, pat: tuple[int, int]) -> None:
-        lay.timestamp(1, "stamp", pat).string(2, IMU_FRAME).quaternion(3, "q")
+        lay.timestamp(1, "stamp", pat).string(2, imu_frame).quaternion(3, "q")
         lay.vector3(4, "w").vector3(5, "f").vector3(6, "dth").vector3(7, "dv").double(8, "dt")
 
     def fix_builder(frame: str) -> Callable[[ProtoLayout, tuple[int, int]], None]:

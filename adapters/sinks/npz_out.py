@@ -17,6 +17,7 @@ class NpzSink(ImuSink):
     """``*.npz``: arrays named as the CSV columns, plus ``t0_ns`` and ``segment``."""
 
     section = "npz"
+    live = False  # a file: each piece of the stream is written after the live outputs have it
 
     def __init__(self, target: str, options: dict[str, Any]) -> None:
         super().__init__(target, options)

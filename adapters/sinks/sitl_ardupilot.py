@@ -176,6 +176,8 @@ class ArdupilotJsonBridge(ImuSink):
 
     lockstep = True
     section = "ardupilot"
+    imu_mount = "body"  # an autopilot's own IMU is fixed to the airframe (the gimbal IMU is a payload's)
+    lead_in_s = 30.0  # the estimator aligns and the sensors calibrate while the vehicle is still
 
     OPTIONS: dict[str, tuple[Callable[[Any, str], Any], Any]] = {
         "timeout_s": (as_positive_float, 10.0),
@@ -213,6 +215,9 @@ class ArdupilotJsonBridge(ImuSink):
         self.channels: int | None = None
 
     # ------------------------------------------------------------- ImuSink
+    def samples_sent(self) -> int:
+        return self.served
+
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port); useful with port 0."""

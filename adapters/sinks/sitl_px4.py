@@ -192,6 +192,8 @@ class Px4SimulatorBridge(ImuSink):
 
     lockstep = True
     section = "px4"
+    imu_mount = "body"  # an autopilot's own IMU is fixed to the airframe (the gimbal IMU is a payload's)
+    lead_in_s = 30.0  # the estimator aligns and the sensors calibrate while the vehicle is still
 
     OPTIONS: dict[str, tuple[Callable[[Any, str], Any], Any]] = {
         "timeout_s": (as_positive_float, 10.0),
@@ -254,6 +256,9 @@ class Px4SimulatorBridge(ImuSink):
         self._state = _Rate(None)
 
     # ------------------------------------------------------------- ImuSink
+    def samples_sent(self) -> int:
+        return self.sent
+
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port); useful with port 0."""

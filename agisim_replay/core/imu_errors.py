@@ -15,7 +15,10 @@ chunked run performs exactly the additions of a one-shot run.
 
 Random numbers: each process draws from its own ``SeedSequence(seed, spawn_key=(k,))``
 with a fixed k per process (:data:`PROCESS_KEYS`), so adding a process never shifts the
-others, and the carry holds each generator, so chunked draws equal one-shot draws.
+others, and the carry holds each generator, so chunked draws equal one-shot draws. An IMU
+*instance* of a run (DESIGN §1: several IMUs from one truth) draws from its own seed stream
+s: ``spawn_key=(k, s)`` for s > 0 (stream 0 is the 1-tuple above, the single-IMU draws), so
+two IMUs of one run never share their noise.
 """
 
 from __future__ import annotations
@@ -125,6 +128,7 @@ class ImuErrorModel:
     G_g: Array
     b_a: Array
     b_g: Array
+    stream: int = 0
 
     @cached_property
     def is_error_free(self) -> bool:
@@ -154,23 +158,33 @@ class ImuErrorModel:
                 np.broadcast_to(p.accel_range_mps2, 3).astype(float), np.broadcast_to(p.gyro_range_rps, 3).astype(float))
 
 
-def _rng(seed: int, process: str) -> np.random.Generator:
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(PROCESS_KEYS[process],))))
+def spawn_key(key: int, stream: int = 0) -> tuple[int, ...]:
+    """The ``SeedSequence`` spawn key of random process ``key`` in seed stream ``stream``
+    (stream 0: ``(key,)``, the single-IMU draws; stream s > 0: ``(key, s)``)."""
+    if not isinstance(stream, int) or isinstance(stream, bool) or stream < 0:
+        raise UsageError(f"seed stream must be a non-negative integer, got {stream!r}")
+    return (key,) if stream == 0 else (key, stream)
 
 
-def build_model(params: ImuErrorParams, seed: int) -> ImuErrorModel:
-    """Resolve the seed-drawn parts: random matrices (process "matrices"), turn-on biases."""
+def _rng(seed: int, process: str, stream: int = 0) -> np.random.Generator:
+    ss = np.random.SeedSequence(seed, spawn_key=spawn_key(PROCESS_KEYS[process], stream))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def build_model(params: ImuErrorParams, seed: int, stream: int = 0) -> ImuErrorModel:
+    """Resolve the seed-drawn parts: random matrices (process "matrices"), turn-on biases,
+    from seed stream ``stream`` (see the module docstring)."""
     mats = {n: getattr(params, n).copy() for n in _MAT}
-    rng = _rng(seed, "matrices")
+    rng = _rng(seed, "matrices", stream)
     for name in _MAT:  # fixed order so that each matrix's draw is reproducible
         if name in params.random_matrices:
             scale, kind = params.random_matrices[name]
             r = rng.random((3, 3)) * scale
             mats[name] += np.triu(r) if kind == "upper" else r
-    turn = _rng(seed, "turn_on").standard_normal((2, 3))
+    turn = _rng(seed, "turn_on", stream).standard_normal((2, 3))
     return ImuErrorModel(
         params, seed, mats["M_a"], mats["M_g"], mats["G_g"],
-        params.b_a + params.b_a_sd * turn[0], params.b_g + params.b_g_sd * turn[1],
+        params.b_a + params.b_a_sd * turn[0], params.b_g + params.b_g_sd * turn[1], stream,
     )
 
 
@@ -196,7 +210,7 @@ def initial_carry(model: ImuErrorModel) -> ErrorCarry:
     rngs = {}
     gm = {}
     for proc in ("accel_white", "gyro_white", "accel_gm", "gyro_gm", "accel_rw", "gyro_rw"):
-        g = _rng(model.seed, proc)
+        g = _rng(model.seed, proc, model.stream)
         if proc in ("accel_gm", "gyro_gm"):
             sd = model.params.accel_bi_sd if proc == "accel_gm" else model.params.gyro_bi_sd
             gm[proc] = sd * g.standard_normal(3)

@@ -157,3 +157,45 @@ class GeodeticTrajectory(Trajectory):
 
     def gimbal(self, t_s: Array) -> GimbalAngles | None:
         return None if self._gimbal_fn is None else self._gimbal_fn(np.asarray(t_s, float))
+
+
+class HeldTrajectory(Trajectory):
+    """The state of one instant held over ``[t_start_s, t_end_s]`` (the ``--lead-in``).
+
+    ``s0`` is a one-row :class:`PlatformState` at ``t0_s``. The frame keeps its attitude in
+    ECEF (C_b_e constant, zero body rates) and its earth-relative velocity v_e along a straight
+    line, ``r_e(t) = r_e0 + v_e0 (t - t0)``, with zero acceleration: at rest when v_e0 = 0, else
+    steady straight flight. Position and velocity join the source's at t0, so the lead-in and the
+    flight that follows it are one continuous trajectory (its acceleration and rates jump there,
+    at an interval end). Gimbal angles, when the source carries them, are held at their t0 values.
+    """
+
+    def __init__(self, s0: PlatformState, t0_s: float, t_start_s: float, t_end_s: float,
+                 gimbal0: GimbalAngles | None = None) -> None:
+        if len(s0) != 1:
+            raise ValueError("HeldTrajectory holds one state (a one-row PlatformState)")
+        self.s0 = s0
+        self.t0_s = float(t0_s)
+        self.t_start_s = float(t_start_s)
+        self.t_end_s = float(t_end_s)
+        self._gimbal0 = gimbal0
+
+    @property
+    def at_rest(self) -> bool:
+        """True when the held velocity is zero (else: steady straight flight)."""
+        return not np.any(self.s0.v_e)
+
+    def state(self, t_s: Array) -> PlatformState:
+        t = np.asarray(t_s, dtype=float)
+        n = t.shape[0]
+        s = self.s0
+        r_e = s.r_e + (t - self.t0_s)[:, None] * s.v_e
+        z = np.zeros((n, 3))
+        return PlatformState(t, r_e, np.repeat(s.v_e, n, axis=0), z, np.repeat(s.C_b_e, n, axis=0), z.copy(), z.copy())
+
+    def gimbal(self, t_s: Array) -> GimbalAngles | None:
+        if self._gimbal0 is None:
+            return None
+        n = len(np.asarray(t_s))
+        z = np.zeros((n, 3))
+        return GimbalAngles(np.repeat(self._gimbal0.theta_rad[:1], n, axis=0), z, z.copy())

@@ -372,8 +372,10 @@ def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path)
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(npz)],
-        imu_rate_hz=200.0, duration_s=1.0, chunk_s=0.25, quiet=True, seed=3,
+        imu_rate_hz=200.0, duration_s=1.0, chunk_s=0.25, quiet=True, seed=3, lead_in_s=0,
         sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}},
+        # the file carries the IMU the bridge sends (by default it would get the payload's)
+        imus=[{"name": "autopilot", "mount": "body", "outputs": [f"sitl+ardupilot://127.0.0.1:{port}", str(npz)]}],
     )
     th, result = run_in_background(config)
     peer = ArduPilotSitlPeer(("127.0.0.1", port), channels=32)
@@ -453,3 +455,48 @@ def test_any_finite_values_survive_both_sim_json_readers(gyro, accel, vel) -> No
     assert values["gyro"] == gyro and values["accel_body"] == accel and values["velocity"] == vel
     obj = json.loads(raw)
     assert obj["imu"]["gyro"] == gyro and obj["velocity"] == vel
+
+
+def mcap_messages(path: Path) -> dict[str, list[bytes]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[bytes]] = {}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+def test_the_autopilot_gets_its_own_body_imu_and_the_mcap_both(tmp_path: Path) -> None:
+    """By default the bridge sends the autopilot's body-mounted IMU: bit for bit the IMU of a run
+    whose gimbal is off (at the b_c origin, seed stream 1); the MCAP beside it holds the payload
+    IMU of the gimbal bit for bit as a single-IMU run writes it, and the autopilot's."""
+    from agisim_replay.pipeline import RunConfig, run, simulate
+
+    port = free_port(socket.SOCK_DGRAM)
+    mcap = tmp_path / "run.mcap"
+    common = dict(source="synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, quiet=True)
+    config = RunConfig(outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(mcap)], chunk_s=0.25, lead_in_s=0,
+                       sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}}, **common)
+    th, result = run_in_background(config)
+    peer = ArduPilotSitlPeer(("127.0.0.1", port))
+    try:
+        assert peer.run(200, timeout=20.0, resend_s=0.2) == 200
+        th.join(20)
+    finally:
+        peer.close()
+    assert result.get("status") == "ok", result.get("error")
+    off = simulate("synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, gimbal="off",
+                   geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]}, imus=[{"name": "x", "stream": 1}])
+    # the JSON carries repr() of each double: what SIM_JSON reads is the same double
+    np.testing.assert_array_equal([f.values["gyro"] for f in peer.frames], off.meas.omega_ibI_bI)
+    np.testing.assert_array_equal([f.values["accel_body"] for f in peer.frames], off.meas.f_ibI_bI)
+    np.testing.assert_array_equal([f.values["velocity"] for f in peer.frames], off.imu.v_n)
+    single = tmp_path / "single.mcap"
+    run(RunConfig(outputs=[str(single)], **common))
+    both, one = mcap_messages(mcap), mcap_messages(single)
+    for topic in ("data", "increments", "truth", "odom"):
+        assert both[f"/imu/payload/{topic}"] == one[f"/imu/{topic}"], topic
+    for topic in ("/tf", "/gimbal/joint_states", "/platform/odom"):
+        assert both[topic] == one[topic], topic
+    assert len(both["/imu/autopilot/data"]) == 200

@@ -342,8 +342,9 @@ def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path)
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+px4://127.0.0.1:{port}", str(npz)],
-        imu_rate_hz=250.0, duration_s=1.0, chunk_s=0.3, quiet=True, seed=4,
+        imu_rate_hz=250.0, duration_s=1.0, chunk_s=0.3, quiet=True, seed=4, lead_in_s=0,
         sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
+        imus=[{"name": "autopilot", "mount": "body", "outputs": [f"sitl+px4://127.0.0.1:{port}", str(npz)]}],
     )
     result, peer = run_against_peer(config, port, 250)
     assert result["status"] == "ok"
@@ -382,9 +383,10 @@ def test_virtual_gnss_fixes_go_out_as_hil_gps(tmp_path: Path) -> None:
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+px4://127.0.0.1:{port}", str(npz)],
-        imu_rate_hz=250.0, duration_s=2.0, chunk_s=0.3, quiet=True, seed=4,
+        imu_rate_hz=250.0, duration_s=2.0, chunk_s=0.3, quiet=True, seed=4, lead_in_s=0,
         gnss={"rate_hz": 5.0, "model": "white"},
         sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
+        imus=[{"name": "autopilot", "mount": "body", "outputs": [f"sitl+px4://127.0.0.1:{port}", str(npz)]}],
     )
     result, peer = run_against_peer(config, port, 500)
     data = np.load(npz)
@@ -395,3 +397,26 @@ def test_virtual_gnss_fixes_go_out_as_hil_gps(tmp_path: Path) -> None:
     np.testing.assert_allclose(lat, np.round(np.degrees(data["gnss_lat_rad"][valid]) * 1e7), atol=1)
     off_m = (lat - np.degrees(data["imu_lat_rad"][valid]) * 1e7) * 1e-7 * np.pi / 180 * 6.37e6
     assert 0.1 < np.sqrt(np.mean(off_m**2)) < 15.0
+
+
+def test_px4_gets_its_own_body_imu_by_default(tmp_path: Path) -> None:
+    """HIL_SENSOR carries the autopilot's body-mounted IMU: the float32 of a gimbal-off run's
+    (IMU at the b_c origin, seed stream 1), although the run's gimbal moves."""
+    from agisim_replay.pipeline import RunConfig, simulate
+
+    port = free_port()
+    config = RunConfig(
+        source="synthetic:turn", outputs=[f"sitl+px4://127.0.0.1:{port}", str(tmp_path / "payload.npz")],
+        imu_rate_hz=250.0, duration_s=1.0, chunk_s=0.3, quiet=True, seed=4, lead_in_s=0,
+        sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
+    )
+    result, peer = run_against_peer(config, port, 250)
+    assert result["status"] == "ok" and len(peer.rx.sensors) == 250
+    off = simulate("synthetic:turn", imu_rate_hz=250.0, duration_s=1.0, seed=4, gimbal="off",
+                   geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]}, imus=[{"name": "x", "stream": 1}])
+    acc = np.array([[m.xacc, m.yacc, m.zacc] for m in peer.rx.sensors])
+    gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in peer.rx.sensors])
+    np.testing.assert_array_equal(acc, off.meas.f_ibI_bI.astype(np.float32))
+    np.testing.assert_array_equal(gyro, off.meas.omega_ibI_bI.astype(np.float32))
+    payload = np.load(tmp_path / "payload.npz")  # the file beside it holds the gimbal's IMU
+    assert not np.allclose(np.stack([payload[f"w_{a}"] for a in "xyz"], 1), off.meas.omega_ibI_bI, atol=0.05)
