@@ -163,7 +163,7 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
 _TOP_KEYS = {f for f in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
                          "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "source_options",
                          "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "lead_in_s",
-                         "autopilot_imu", "imus")}
+                         "autopilot_imu", "imus", "sensors")}
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -188,7 +188,7 @@ def check_config(data: dict[str, Any], origin: str) -> dict[str, Any]:
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise UsageError(f"unknown config key(s) in {origin}: {', '.join(unknown)}")
-    for table in ("source_options", "gimbal_options", "geometry", "imu_options", "sink_options", "gnss"):
+    for table in ("source_options", "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "sensors"):
         if table in data and not isinstance(data[table], dict):
             raise UsageError(f"config key {table} in {origin} must be a table")
     if isinstance(data.get("outputs"), str):

@@ -176,12 +176,15 @@ class Plan:
 
     instances: every instance defined, in order; carried: output target -> names of the
     instances it carries (its first is its *primary*); grid_rate_hz: the rate of the sample
-    grid (the highest instance rate).
+    grid (the highest instance rate); needs: the sensors (mag, baro, airspeed) the outputs of each
+    instance read.
     """
 
     instances: list[ImuInstance]
     carried: dict[str, list[str]]
     grid_rate_hz: float
+    #: instance name -> (output, its ``sensor_needs()``) of the outputs that carry it
+    needs: dict[str, list[tuple[str, dict[str, dict[str, Any]]]]] = field(default_factory=dict)
 
     @property
     def active(self) -> list[ImuInstance]:
@@ -228,7 +231,13 @@ def plan_run(run: Any, sinks: list[Any] | None = None) -> Plan:
         if len(listed) > 1 and not getattr(s, "multi_imu", False):
             raise UsageError(f"output {s.target} holds one IMU, but {', '.join(listed)} are given to it")
         carried[s.target] = listed
-    return Plan(instances, carried, grid)
+    needs: dict[str, list[tuple[str, dict[str, dict[str, Any]]]]] = {}
+    for s in sinks:
+        want = s.sensor_needs() if callable(getattr(s, "sensor_needs", None)) else {}
+        if want:
+            for name in carried[s.target]:
+                needs.setdefault(name, []).append((s.target, want))
+    return Plan(instances, carried, grid, needs)
 
 
 def _default_carried(sink: Any, instances: list[ImuInstance]) -> list[str]:

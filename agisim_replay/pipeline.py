@@ -24,6 +24,8 @@ from .core.imu_errors import ImuErrorModel, apply_errors, build_model, initial_c
 from .core.imu_presets import preset
 from .core.jit import kernel
 from .core.kinematics import exact_rates, integrate_lobatto, interior_node_times, paper_kinematics
+from .core.sensor_presets import sensor_setup
+from .core.sensors import SensorStream
 from .core.trajectory import HeldTrajectory
 from .errors import AgisimError, InputError, SinkError, UsageError, did_you_mean
 from .instances import ImuInstance, Plan, plan_run
@@ -88,6 +90,9 @@ class RunConfig:
     autopilot_imu: str = "body"
     #: seconds of the first state held before the flight (None: 30 s with a SITL bridge, else 0)
     lead_in_s: float | None = None
+    #: magnetometer, barometer, airspeed: {"mag": {"preset": ..., options}, "baro": ..., "airspeed":
+    #: ...}; a table enables its sensor on every IMU instance (core.sensors, core.sensor_presets)
+    sensors: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Check values; raise UsageError naming the offending field."""
@@ -110,11 +115,13 @@ class RunConfig:
             raise UsageError(f"lead_in_s must be a non-negative number of seconds, got {self.lead_in_s!r}")
         if not isinstance(self.imus, list):
             raise UsageError("imus ([[imu]] tables) must be a list of tables")
+        if not isinstance(self.sensors, dict):
+            raise UsageError("sensors must be a table ([sensors.mag], [sensors.baro], [sensors.airspeed])")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, TOML/JSON-able dict of the effective configuration. Keys added after the first
-        release (imus, autopilot_imu, lead_in_s) appear only when set away from their defaults,
-        so the record of a run that does not use them is what it always was."""
+        release (imus, autopilot_imu, lead_in_s, sensors) appear only when set away from their
+        defaults, so the record of a run that does not use them is what it always was."""
         out = dataclasses.asdict(self)
         for key, default in _LATER_DEFAULTS.items():
             if out.get(key) == default:
@@ -123,7 +130,7 @@ class RunConfig:
 
 
 #: RunConfig fields added later, with the defaults that to_dict() leaves out
-_LATER_DEFAULTS: dict[str, Any] = {"imus": [], "autopilot_imu": "body", "lead_in_s": None}
+_LATER_DEFAULTS: dict[str, Any] = {"imus": [], "autopilot_imu": "body", "lead_in_s": None, "sensors": {}}
 
 
 def make_geometry(opts: dict[str, Any]) -> GimbalGeometry:
@@ -235,7 +242,8 @@ class _Mount:
 class _Imu:
     """One active IMU instance: its mount, error model, rate ratio to the grid and carries."""
 
-    def __init__(self, spec: ImuInstance, mount: _Mount, ratio: int, grid_dt: float, gnss: Any) -> None:
+    def __init__(self, spec: ImuInstance, mount: _Mount, ratio: int, grid_dt: float, gnss: Any,
+                 sensors: Any = None) -> None:
         self.spec = spec
         self.name = spec.name
         self.mount = mount
@@ -244,6 +252,7 @@ class _Imu:
         self.model = make_error_model(spec.preset, dict(spec.options), spec.seed, spec.stream)
         self.err = initial_carry(self.model)
         self.gnss = gnss
+        self.sensors: SensorStream | None = None if sensors is None else SensorStream(sensors, spec.seed, spec.stream)
         self.acc: Array = np.zeros(7)  # decimation: base samples summed, then dv (3), dtheta (3)
         self.samples = 0
 
@@ -280,7 +289,8 @@ class Simulation:
                 mounts[key] = _Mount(key, self.geometry if gimbal else spec.body_geometry(),
                                      self.profile if gimbal else None)
             ratio = int(round(self.plan.grid_rate_hz / spec.rate_hz))
-            self.imus.append(_Imu(spec, mounts[key], ratio, self.dt_s, make_gnss(config.gnss, config.seed)))
+            setup = sensor_setup(config.sensors, self.plan.needs.get(spec.name, []))
+            self.imus.append(_Imu(spec, mounts[key], ratio, self.dt_s, make_gnss(config.gnss, config.seed), setup))
         self.mounts = list(mounts.values())
         self.model = self.imus[0].model  # the primary instance's (single-IMU API)
         # the closed loop reads the gyro of the first gimbal IMU, at the grid rate
@@ -310,7 +320,8 @@ class Simulation:
             config=self.config.to_dict(), seed=int(imu.spec.seed), source=self.source.describe(),
             noise_f_sd=sd_f, noise_omega_sd=sd_w, version=__version__,
             extra_fields={**(dict(GNSS_FIELDS) if imu.gnss is not None else {}),
-                          **(getattr(self.profile, "extra_fields", {}) if gimbal else {})},
+                          **(getattr(self.profile, "extra_fields", {}) if gimbal else {}),
+                          **(imu.sensors.setup.extra_fields if imu.sensors is not None else {})},
             imu_name=imu.name, imu=imu.spec.describe(), lead_in_s=self.lead_in_s,
         )
 
@@ -440,6 +451,8 @@ class Simulation:
             self._check_finite(chunk)
             if imu.gnss is not None:
                 chunk.extra.update(imu.gnss.extra(chunk))
+            if imu.sensors is not None:
+                chunk.extra.update(imu.sensors.extra(chunk))
             imu.samples += len(t_s)
             out.append(chunk)
         self.samples = self.imus[0].samples

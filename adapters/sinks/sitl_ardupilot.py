@@ -64,6 +64,7 @@ import numpy as np
 
 from agisim_replay.core.earth import radii
 from agisim_replay.core.rotation import dcm_to_quat
+from agisim_replay.core.sensors import forward_airspeed
 from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
@@ -215,6 +216,13 @@ class ArdupilotJsonBridge(ImuSink):
         self.channels: int | None = None
 
     # ------------------------------------------------------------- ImuSink
+    def sensor_needs(self) -> dict[str, dict[str, Any]]:
+        """``airspeed=1``: the run's airspeed truth along the airframe x axis (with ``wind``)."""
+        if not self.opts["airspeed"]:
+            return {}
+        wind = self.opts["wind"]
+        return {"airspeed": {} if wind is None else {"wind_n_mps": np.asarray(wind, dtype=float)}}
+
     def samples_sent(self) -> int:
         return self.served
 
@@ -301,8 +309,12 @@ class ArdupilotJsonBridge(ImuSink):
             extra_tmpl += ',"latitude":%r,"longitude":%r,"altitude":%r'
         wind = self.opts["wind"]
         if self.opts["airspeed"]:
-            w = np.zeros(3) if wind is None else wind
-            extra.append(np.linalg.norm(vel - w, axis=1)[:, None])
+            # the pitot's airspeed along the airframe x axis (core.sensors: the run's airspeed
+            # truth, with the wind), not below zero as SIM_JSON's own pitot model (recv_fdm)
+            plat = chunk.platform
+            u = (np.asarray(chunk.extra["airspeed_mps"], dtype=float) if "airspeed_mps" in chunk.extra
+                 else forward_airspeed(plat.C_b_n, plat.v_n, np.zeros(3) if wind is None else wind))
+            extra.append(np.maximum(u, 0.0)[:, None])
             extra_tmpl += ',"airspeed":%r'
         if wind is not None:
             # after "velocity": SIM_JSON takes the first match of the key text

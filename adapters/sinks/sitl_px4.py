@@ -40,7 +40,6 @@ Options (URL query or ``[sink_options.px4]``): ``timeout_s`` (10: longest lockst
 
 from __future__ import annotations
 
-import math
 import select
 import socket
 import sys
@@ -51,7 +50,8 @@ from typing import Any
 import numpy as np
 
 from agisim_replay.core.rotation import dcm_to_quat
-from agisim_replay.errors import PluginError, SinkError, UsageError
+from agisim_replay.core.sensors import FieldModel, dynamic_pressure, forward_airspeed, isa, isa_altitude
+from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
@@ -70,11 +70,6 @@ DIFF_PRESS = 0b10000000000
 
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_HIL_STATE_QUATERNION = 115
-
-# IGRF-13 main-field dipole coefficients, epoch 2020.0, nT
-IGRF13_G10, IGRF13_G11, IGRF13_H11 = -29404.8, -1450.9, 4652.5
-GEOMAG_REF_RADIUS_M = 6371200.0
-
 
 def _mavlink2() -> Any:
     from pymavlink.dialects.v20 import common
@@ -113,38 +108,6 @@ def as_year(value: Any, name: str) -> float:
     if not 1900 <= out <= 2100:
         raise UsageError(f"option {name} must be a decimal year, got {value!r}")
     return out
-
-
-def dipole_field_ned(lat_rad: Array, lon_rad: Array, h_m: Array) -> Array:
-    """IGRF-13 (2020) dipole field, NED, nT, on a spherical earth of radius 6371.2 km."""
-    theta = 0.5 * np.pi - np.asarray(lat_rad, dtype=float)  # colatitude (spherical approx.)
-    lam = np.asarray(lon_rad, dtype=float)
-    k = (GEOMAG_REF_RADIUS_M / (GEOMAG_REF_RADIUS_M + np.asarray(h_m, dtype=float))) ** 3
-    a = IGRF13_G11 * np.cos(lam) + IGRF13_H11 * np.sin(lam)
-    b_r = 2.0 * k * (IGRF13_G10 * np.cos(theta) + a * np.sin(theta))
-    b_theta = k * (IGRF13_G10 * np.sin(theta) - a * np.cos(theta))
-    b_lam = k * (IGRF13_G11 * np.sin(lam) - IGRF13_H11 * np.cos(lam))
-    return np.stack([-b_theta, b_lam, -b_r], axis=-1)
-
-
-def isa(h_m: Array) -> tuple[Array, Array, Array]:
-    """ISA pressure (Pa), temperature (K) and density (kg/m³) at height h (m), to 20 km."""
-    h = np.clip(np.asarray(h_m, dtype=float), -500.0, 20000.0)
-    T_trop = 288.15 - 0.0065 * h
-    p_trop = 101325.0 * (T_trop / 288.15) ** 5.255877
-    p_strat = 22632.06 * np.exp(-9.80665 * (h - 11000.0) / (287.053 * 216.65))
-    T = np.where(h <= 11000.0, T_trop, 216.65)
-    p = np.where(h <= 11000.0, p_trop, p_strat)
-    return p, T, p / (287.053 * T)
-
-
-def decimal_year(t_unix_s: float) -> float:
-    import datetime as dt
-
-    d = dt.datetime.fromtimestamp(t_unix_s, tz=dt.UTC)
-    start = dt.datetime(d.year, 1, 1, tzinfo=dt.UTC)
-    end = dt.datetime(d.year + 1, 1, 1, tzinfo=dt.UTC)
-    return d.year + (d - start).total_seconds() / (end - start).total_seconds()
 
 
 class _Rate:
@@ -219,17 +182,11 @@ class Px4SimulatorBridge(ImuSink):
         self.host, self.port, query = parse_endpoint(target, 4560)
         self.opts = collect_options(self.OPTIONS, query, options, "sitl+px4")
         self.quiet = bool(options.get("quiet", False))
-        self._geomag: Any = None
-        self._mag_on = not (isinstance(self.opts["mag"], str) and self.opts["mag"] == "off")
-        if isinstance(self.opts["mag"], str) and self.opts["mag"] == "wmm":
-            try:
-                from pygeomag import GeoMag
-            except ModuleNotFoundError as err:
-                raise PluginError(
-                    "sitl+px4 mag=wmm needs the pygeomag package (pip install pygeomag); "
-                    "or use mag=dipole, mag=off or mag=N,E,D"
-                ) from err
-            self._geomag = GeoMag()
+        mag = self.opts["mag"]
+        self._mag_on = not (isinstance(mag, str) and mag == "off")
+        # the field model of the run's magnetometer (core.sensors): gauss here, tesla there
+        self._field_spec: Any = (mag * 1e-4) if isinstance(mag, np.ndarray) else mag
+        self._field = FieldModel(self._field_spec, self.opts["year"]) if self._mag_on else None
         self._mav = _mavlink2().MAVLink(
             None, srcSystem=self.opts["system_id"], srcComponent=self.opts["component_id"]
         )
@@ -256,6 +213,16 @@ class Px4SimulatorBridge(ImuSink):
         self._state = _Rate(None)
 
     # ------------------------------------------------------------- ImuSink
+    def sensor_needs(self) -> dict[str, dict[str, Any]]:
+        """PX4 fails a magnetometer or barometer whose values repeat (sensors' DataValidator:
+        STALE): HIL_SENSOR carries the run's sensor models, with their noise."""
+        needs: dict[str, dict[str, Any]] = {"baro": {}}
+        if self._mag_on:
+            needs["mag"] = {"field": self._field_spec} | ({"year": self.opts["year"]} if self.opts["year"] else {})
+        if self.opts["airspeed"]:
+            needs["airspeed"] = {}
+        return needs
+
     def samples_sent(self) -> int:
         return self.sent
 
@@ -414,49 +381,35 @@ class Px4SimulatorBridge(ImuSink):
             self._receive(remaining)
 
     # ------------------------------------------------------------- messages
-    def _field_ned_gauss(self, chunk: ImuChunk) -> Array | None:
-        mag = self.opts["mag"]
-        imu = chunk.imu
-        n = len(chunk)
-        if isinstance(mag, np.ndarray):
-            return np.broadcast_to(mag, (n, 3))
-        if mag == "off":
-            return None
-        if mag == "dipole":
-            return dipole_field_ned(imu.lat_rad, imu.lon_rad, imu.h_m) * 1e-5
-        # WMM at the chunk's end points, linear in between (the field varies over km)
-        year = self.opts["year"]
-        ends = [0, n - 1] if n > 1 else [0]
-        vals = []
-        for k in ends:
-            if year is None:
-                t_unix = (self._epoch_ns + float(chunk.t_s[k]) * 1e9) * 1e-9
-                yr = decimal_year(t_unix) if self._epoch_ns > 0 else 2025.5
-            else:
-                yr = year
-            r = self._geomag.calculate(
-                glat=math.degrees(float(imu.lat_rad[k])), glon=math.degrees(float(imu.lon_rad[k])),
-                alt=float(imu.h_m[k]) * 1e-3, time=yr, allow_date_outside_lifespan=True,
-            )
-            vals.append([r.x, r.y, r.z])
-        v = np.array(vals) * 1e-5  # nT -> gauss
-        if n == 1:
-            return v
-        w = np.linspace(0.0, 1.0, n)[:, None]
-        return v[0] * (1 - w) + v[1] * w
-
     def _rows(self, chunk: ImuChunk) -> dict[str, list[Any]]:
         """Everything per sample, vectorised, as Python lists for the per-message loop."""
         sig = chunk.meas if self.opts["signals"] == "meas" else chunk.true
         imu = chunk.imu
+        ex = chunk.extra
         C = np.asarray(imu.C_b_n, dtype=float)
         v_n = np.asarray(imu.v_n, dtype=float)
-        p, T, rho = isa(imu.h_m)
-        v_b = np.einsum("nji,nj->ni", C, v_n)  # C_n_b v_n
-        u = v_b[:, 0]
-        diff_hpa = 0.5 * rho * u * np.abs(u) * 1e-2
-        B_n = self._field_ned_gauss(chunk)
-        B_b = np.einsum("nji,nj->ni", C, B_n) if B_n is not None else np.zeros((len(chunk), 3))
+        n = len(chunk)
+        # sensors: the run's models (core.sensors, with their errors) from the chunk; a chunk made
+        # without them (not by the pipeline) gets the error-free models
+        if "baro_pressure_pa" in ex:
+            p, T = np.asarray(ex["baro_pressure_pa"], dtype=float), np.asarray(ex["baro_temperature_k"], dtype=float)
+        else:
+            p, T, _ = isa(imu.h_m)
+        plat = chunk.platform
+        u = np.asarray(ex["airspeed_mps"], dtype=float) if "airspeed_mps" in ex else \
+            forward_airspeed(plat.C_b_n, plat.v_n, np.zeros(3))
+        if "diff_pressure_pa" in ex:
+            diff_pa = np.asarray(ex["diff_pressure_pa"], dtype=float)
+        else:
+            diff_pa = dynamic_pressure(u, isa(imu.h_m)[2])
+        if not self._mag_on:
+            B_b = np.zeros((n, 3))
+        elif "mag_bI_T" in ex:
+            B_b = np.asarray(ex["mag_bI_T"], dtype=float) * 1e4  # T -> gauss
+        else:
+            assert self._field is not None
+            B_n = self._field.field_n(imu.lat_rad, imu.lon_rad, imu.h_m, chunk.t_s, chunk.t0_ns)
+            B_b = np.einsum("nji,nj->ni", C, B_n) * 1e4
         quat = dcm_to_quat(C)
         check_finite(chunk, {"accel": sig.f_ibI_bI, "gyro": sig.omega_ibI_bI, "velocity": v_n,
                              "attitude": quat, "height": imu.h_m}, "sitl+px4")
@@ -475,15 +428,14 @@ class Px4SimulatorBridge(ImuSink):
             "mag": B_b.tolist(),
             "press_hpa": (p * 1e-2).tolist(),
             "temp_c": (T - 273.15).tolist(),
-            "alt_m": np.asarray(imu.h_m, dtype=float).tolist(),
-            "diff_hpa": diff_hpa.tolist(),
+            "alt_m": isa_altitude(p).tolist(),  # the pressure altitude of the pressure sent
+            "diff_hpa": (diff_pa * 1e-2).tolist(),
             "quat": quat.tolist(),
             "rates": np.asarray(true.omega_ibI_bI, dtype=float).tolist(),
             "acc_mg": np.stack(
                 [_i16(true.f_ibI_bI[:, i] / 9.80665 * 1e3) for i in range(3)], 1
             ).tolist(),
-            "tas_cms": np.clip(np.round(np.linalg.norm(v_n, axis=1) * 100), 0, 65535)
-            .astype(np.int64).tolist(),
+            "tas_cms": np.clip(np.round(u * 100), 0, 65535).astype(np.int64).tolist(),
         }
 
     def _pack(self, r: dict[str, list[Any]], k: int, t_us: int, t_abs_ns: int) -> bytes:

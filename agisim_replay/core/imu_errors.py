@@ -224,9 +224,9 @@ def _draw(rngs: dict[str, np.random.Generator], proc: str, n: int) -> Array:
     return rngs[proc].standard_normal((n, 3))
 
 
-def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
-    """First-order Gauss–Markov bias b_k = phi b_(k-1) + q w_k per axis from unit white w (N, 3),
-    stationary SD ``sd`` and correlation time ``tau`` (3,), starting after ``b0`` (3,)."""
+def gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
+    """First-order Gauss–Markov bias b_k = phi b_(k-1) + q w_k per axis from unit white w (N, m),
+    stationary SD ``sd`` and correlation time ``tau`` (m,), starting after ``b0`` (m,)."""
     phi = np.exp(-dt / tau)
     q = sd * np.sqrt(1.0 - phi * phi)
     out = np.empty_like(w)
@@ -236,7 +236,7 @@ def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tupl
 
 @kernel
 def _gm_rows(w, phi, q, b0, out):  # pragma: no cover - compiled
-    for j in range(3):
+    for j in range(w.shape[1]):
         b = b0[j]
         for k in range(w.shape[0]):
             b = q[j] * w[k, j] + phi[j] * b
@@ -281,10 +281,10 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
     if on & {"gyro_gm", "gyro_rw"}:
         bias_g = np.broadcast_to(model.b_g, (n, 3)).copy()
     if "accel_gm" in on:
-        b, gm_a = _gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
+        b, gm_a = gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
         bias_a += b
     if "gyro_gm" in on:
-        b, gm_g = _gauss_markov(_draw(st, "gyro_gm", n), p.gyro_bi_sd, p.gyro_bi_tau_s, dt_s, gm_g)
+        b, gm_g = gauss_markov(_draw(st, "gyro_gm", n), p.gyro_bi_sd, p.gyro_bi_tau_s, dt_s, gm_g)
         bias_g += b
     if "accel_rw" in on:
         b = _running_sum(rw_a, _draw(st, "accel_rw", n) * (p.accel_rw * np.sqrt(dt_s)))

@@ -9,6 +9,14 @@
   actuator outputs are not yet published) it answers every HIL_SENSOR with one
   HIL_ACTUATOR_CONTROLS (``time_usec`` = its clock, ``flags`` bit 0 = lockstep).
 
+What PX4 makes of HIL_SENSOR follows ``SimulatorMavlink::update_sensors`` (PX4-Autopilot
+``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp``): a sensor is updated only when
+its ``fields_updated`` bits are all set; baro ``pressure`` Pa = ``abs_pressure`` hPa × 100 and
+``temperature`` °C, differential pressure Pa = ``diff_pressure`` hPa × 100, the magnetometer in
+gauss as sent. The sensors module votes each of them through ``DataValidator``
+(``src/modules/sensors/data_validator/DataValidator.cpp``, :class:`DataValidator` below), which
+fails a sensor as STALE when its value repeats.
+
 Everything bounded: 127.0.0.1, finite counts, timeouts.
 """
 
@@ -20,7 +28,71 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
+
+
+class DataValidator:
+    """PX4's stale-data check, as ``DataValidator::put`` and ``DataValidator::confidence`` do it
+    (DataValidator.cpp/.hpp): for each of the 3 dimensions (a scalar sensor puts its value and
+    two zeros), ``fabsf(_value[i] - val[i]) < 0.000001f`` counts one more equal value, anything
+    else resets the count to 0 ("accumulated also between axes"); more than
+    ``VALUE_EQUAL_COUNT_DEFAULT`` (100) equal values in a row is ``ERROR_FLAG_STALE_DATA``."""
+
+    VALUE_EQUAL_COUNT_DEFAULT = 100
+
+    def __init__(self) -> None:
+        self.value = np.zeros(3, dtype=np.float32)
+        self.time_last = 0
+        self.equal_count = 0
+        self.max_equal_count = 0
+        self.puts = 0
+
+    def put(self, timestamp: int, val: Any) -> None:
+        v = np.zeros(3, dtype=np.float32)
+        vals = np.atleast_1d(np.asarray(val, dtype=np.float32))
+        v[: len(vals)] = vals
+        for i in range(3):
+            if np.isfinite(v[i]):
+                if self.time_last != 0:
+                    if abs(np.float32(self.value[i] - v[i])) < np.float32(0.000001):
+                        self.equal_count += 1
+                    else:
+                        self.equal_count = 0
+                self.value[i] = v[i]
+        self.max_equal_count = max(self.max_equal_count, self.equal_count)
+        self.time_last = timestamp
+        self.puts += 1
+
+    @property
+    def stale(self) -> bool:
+        return self.equal_count > self.VALUE_EQUAL_COUNT_DEFAULT
+
+
+# SensorSource bits of SimulatorMavlink.hpp
+MAG_BITS, BARO_BITS, DIFF_PRESS_BITS = 0b111000000, 0b1101000000000, 0b10000000000
+
+
+def px4_sensor_view(sensors: list[Any]) -> dict[str, Any]:
+    """What ``SimulatorMavlink::update_sensors`` publishes from the HIL_SENSOR messages: the
+    samples where each sensor was updated (its bits all set), in PX4's units (Pa, °C, gauss), and
+    one :class:`DataValidator` per sensor fed as the voters are."""
+    out: dict[str, Any] = {}
+    for name, bits, get in (
+        ("mag", MAG_BITS, lambda m: [m.xmag, m.ymag, m.zmag]),
+        ("baro_pa", BARO_BITS, lambda m: m.abs_pressure * 100.0),
+        ("temperature_c", BARO_BITS, lambda m: m.temperature),
+        ("diff_pressure_pa", DIFF_PRESS_BITS, lambda m: m.diff_pressure * 100.0),
+    ):
+        rows = [m for m in sensors if m.fields_updated & bits == bits]
+        vals = np.array([get(m) for m in rows], dtype=float)
+        validator = DataValidator()
+        for m, v in zip(rows, vals, strict=True):
+            validator.put(m.time_usec, np.float32(v) if np.ndim(v) == 0 else np.asarray(v, dtype=np.float32))
+        out[name] = vals
+        out[name + "_t_us"] = np.array([m.time_usec for m in rows], dtype=np.int64)
+        out[name + "_validator"] = validator
+    return out
 
 
 @dataclass

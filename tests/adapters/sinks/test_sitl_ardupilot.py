@@ -263,7 +263,9 @@ def test_optional_fields_parse_with_sim_json_rules() -> None:
         # "velocity" must be found before "velocity_wind" by a first-match parser
         np.testing.assert_allclose(v["velocity"], chunk.imu.v_n[k], rtol=4 * F32)
         np.testing.assert_allclose(v["velocity_wind"], wind)
-        assert v["airspeed"] == pytest.approx(np.linalg.norm(chunk.imu.v_n[k] - wind), rel=1e-12)
+        # the pitot along the airframe's x axis: forward air-relative speed, float32 in SIM_JSON
+        u = (chunk.platform.C_b_n[k].T @ (chunk.imu.v_n[k] - wind))[0]
+        assert v["airspeed"] == pytest.approx(u, rel=1e-12)
         assert v["latitude"] == pytest.approx(np.degrees(chunk.imu.lat_rad[k]), abs=1e-12)
         assert v["longitude"] == pytest.approx(np.degrees(chunk.imu.lon_rad[k]), abs=1e-12)
         assert v["altitude"] == pytest.approx(chunk.imu.h_m[k], abs=1e-9)

@@ -20,14 +20,13 @@ from agisim_replay.adapters.sinks.sitl_px4 import (  # noqa: E402
     GYRO,
     MAG,
     Px4SimulatorBridge,
-    dipole_field_ned,
-    isa,
 )
 from helpers.background import run_in_background  # noqa: E402
 from helpers.net import free_port  # noqa: E402
 from peers.chunks import make_chunk  # noqa: E402
 from peers.px4_sitl import Px4SitlPeer  # noqa: E402
 
+from agisim_replay.core.sensors import dipole_field_ned, isa  # noqa: E402
 from agisim_replay.errors import SinkError, UsageError  # noqa: E402
 from agisim_replay.plugins import make_sink  # noqa: E402
 from agisim_replay.records import GimbalGeometry, RunInfo, concat_chunks  # noqa: E402
@@ -420,3 +419,71 @@ def test_px4_gets_its_own_body_imu_by_default(tmp_path: Path) -> None:
     np.testing.assert_array_equal(gyro, off.meas.omega_ibI_bI.astype(np.float32))
     payload = np.load(tmp_path / "payload.npz")  # the file beside it holds the gimbal's IMU
     assert not np.allclose(np.stack([payload[f"w_{a}"] for a in "xyz"], 1), off.meas.omega_ibI_bI, atol=0.05)
+
+
+@pytest.mark.parametrize("noise", [True, False])
+def test_still_vehicle_sensors_pass_px4s_stale_check(noise: bool) -> None:
+    """60 s at rest: PX4's DataValidator (as the peer follows it) never sees the magnetometer's or
+    the barometer's value repeat more than 100 times; without noise they repeat at once: STALE,
+    which is what a real PX4 printed before the sensors had their models."""
+    from peers.px4_sitl import px4_sensor_view
+
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port()
+    quiet = {"mag": {"preset": "none"}, "baro": {"preset": "none", "temp": {"white_sd": 0.0, "bias_sd": 0.0}}}
+    config = RunConfig(
+        source="synthetic:static?duration=60", outputs=[f"sitl+px4://127.0.0.1:{port}"], imu_rate_hz=100.0,
+        quiet=True, seed=2, lead_in_s=0, gimbal="off", sensors={} if noise else quiet,
+        sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}},
+    )
+    result, peer = run_against_peer(config, port, 6000)
+    assert result["status"] == "ok" and len(peer.rx.sensors) == 6000
+    view = px4_sensor_view(peer.rx.sensors)
+    assert len(view["mag"]) == 6000 and len(view["baro_pa"]) == 3000  # 100 Hz and 50 Hz
+    for name in ("mag", "baro_pa"):
+        v = view[name + "_validator"]
+        assert v.puts == len(view[name])
+        if noise:
+            # the models' doubles never repeat; HIL_SENSOR carries float32 hPa (6e-5 hPa steps at
+            # 1013 hPa against 0.027 hPa of noise): one value in ~1000 equals its predecessor. A
+            # scalar puts two zeros, so a changed value counts 2, a repeated one 3 more: at most
+            # two repeats in a row (8) over 3000 samples, against PX4's 100
+            assert not v.stale and v.max_equal_count <= 8, (name, v.max_equal_count)
+        else:
+            assert v.stale, name
+    if noise:
+        # what PX4 receives has the presets' noise (HMC5883L 2 mG, MS5611 0.027 mbar at OSR 1024):
+        # Allan deviation at one sample, within 10 % (6000 and 3000 samples: ~1-2 % estimates)
+        mag_adev = np.sqrt(0.5 * np.mean(np.diff(view["mag"], axis=0) ** 2, axis=0))
+        np.testing.assert_allclose(mag_adev, 2e-3, rtol=0.10)
+        baro_adev = np.sqrt(0.5 * np.mean(np.diff(view["baro_pa"]) ** 2))
+        assert baro_adev == pytest.approx(2.7, rel=0.10)
+
+
+def test_airspeed_is_along_the_airframe_even_with_the_gimbal_imu() -> None:
+    """PX4 turns the differential pressure into airspeed, sqrt(2 dp / rho); fed the gimbal IMU
+    (autopilot_imu=gimbal, the sine gimbal moving), it still reads the airframe's forward
+    air-relative speed (before, along the IMU x axis: -11 m/s on average)."""
+    from peers.px4_sitl import px4_sensor_view
+
+    from agisim_replay.core.sensors import isa as isa_model
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port()
+    wind = [-4.0, 3.0, 0.0]
+    config = RunConfig(
+        source="synthetic:straight?duration=20&heading=30&speed=60", outputs=[f"sitl+px4://127.0.0.1:{port}"],
+        imu_rate_hz=100.0, quiet=True, lead_in_s=0, autopilot_imu="gimbal", sensors={"airspeed": {"wind_n_mps": wind}},
+        sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole", "airspeed": 1}},
+    )
+    result, peer = run_against_peer(config, port, 2000)
+    view = px4_sensor_view(peer.rx.sensors)
+    dp = view["diff_pressure_pa"]
+    assert len(dp) == 2000
+    rho = isa_model(np.array([1500.0]))[2][0]  # the flight's height; PX4 would take it from the baro
+    tas = np.sqrt(2 * dp / rho)
+    psi = np.radians(30.0)
+    u = 60.0 - (wind[0] * np.cos(psi) + wind[1] * np.sin(psi))
+    # 1.05 Pa of noise on ½ρu² at 61 m/s: 0.016 m/s per sample; the path's speed is 60 m/s to 0.1 %
+    assert abs(np.mean(tas) - u) < 0.07 and np.std(tas) < 0.05
