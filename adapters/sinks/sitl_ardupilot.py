@@ -27,16 +27,22 @@ Reply fields (all from the IMU body frame b_I, FRD, and its truth):
 * ``imu.gyro`` rad/s and ``imu.accel_body`` m/s² in b_I: interval-average angular rate and
   specific force (an accelerometer at rest reads about [0, 0, -9.8]); ``signals=meas``
   (default, with IMU errors) or ``signals=true``.
-* ``position`` m [N, E, D] of b_I relative to the home point (first served sample, or
-  ``home=LAT_DEG,LON_DEG,H_M``): curvilinear offsets ``N = dlat (R_N + h)``,
-  ``E = dlon (R_E + h) cos(lat)`` with WGS84 radii at the mid point, ``D = -(h - h0)``, which
-  is consistent with the NED velocity to second order. Start SITL at the same home
-  (``--custom-location=LAT,LON,ALT,YAW``); the bridge prints it when it starts serving.
+* ``position`` m [N, E, D] of b_I from the home point (first served sample, or
+  ``home=LAT_DEG,LON_DEG,H_M``), in SIM_JSON's own flat-earth arithmetic (:func:`simjson_position`,
+  the inverse of ``Location::offset_latlng`` on ArduPilot's 6378100 m sphere), so the lat/lon
+  SITL derives are the truth to its 1e-7 deg; ``D = -(h - h0)``. Start SITL at the same home
+  (``--custom-location=LAT,LON,ALT,YAW``); the bridge prints it, written so that SITL's
+  ``parse_home`` truncation lands on the home it uses.
 * ``velocity`` m/s NED (w.r.t. the earth) and ``quaternion`` [w, x, y, z] of C_bI_n
   (body -> NED, the convention of ArduPilot's ``Quaternion::rotation_matrix``).
-* Optional: ``latitude``/``longitude``/``altitude`` (deg, deg, m ellipsoidal; ``geodetic=1``,
-  newer SIM_JSON then uses them instead of ``position``), ``velocity_wind`` (``wind=N,E,D``
-  m/s) and ``airspeed`` (``airspeed=1``: ``|v_n - wind|`` m/s).
+* ``airspeed`` (``airspeed=1``): the pitot's forward air-relative speed along the airframe x
+  axis, with ``wind=N,E,D`` m/s (core.sensors); every SIM_JSON reads it and feeds its airspeed
+  sensor with it.
+* Version-dependent (SIM_JSON's key table differs between releases): ``latitude``/``longitude``/
+  ``altitude`` (``geodetic=1``) and ``velocity_wind`` (``wind=``) are read only by SIM_JSON
+  whose ``SIM_JSON.h`` key table has them (``keytable[36]``); the tables of ArduPilot 4.x up to
+  the V4.7.0-dev of July 2025 (``position`` required, no such keys) ignore them. Neither is
+  needed: ``position`` is exact, and ``airspeed=1`` carries the wind's effect on the pitot.
 
 Options (URL query or ``[sink_options.ardupilot]``): ``timeout_s`` (default 10: longest wait
 for the next new frame once SITL is connected), ``connect_timeout_s`` (default 60: wait for
@@ -62,7 +68,6 @@ from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
 
-from agisim_replay.core.earth import radii
 from agisim_replay.core.rotation import dcm_to_quat
 from agisim_replay.core.sensors import forward_airspeed
 from agisim_replay.errors import SinkError, UsageError
@@ -118,18 +123,58 @@ def listen_socket(kind: str, host: str, port: int, peer: str) -> socket.socket:
     return sock
 
 
-def ned_offset(
-    lat_rad: Array, lon_rad: Array, h_m: Array, lat0: float, lon0: float, h0: float
-) -> Array:
-    """Curvilinear NED offsets (N, 3) m of geodetic points from (lat0, lon0, h0)."""
-    lat_m = 0.5 * (lat_rad + lat0)
-    h_mid = 0.5 * (h_m + h0)
-    R_N, R_E = radii(lat_m)  # the core's WGS84 model
-    dlon = (lon_rad - lon0 + np.pi) % (2 * np.pi) - np.pi
-    return np.stack(
-        [(lat_rad - lat0) * (R_N + h_mid), dlon * (R_E + h_mid) * np.cos(lat_m), -(h_m - h0)],
-        axis=1,
-    )
+# ArduPilot's flat-earth location arithmetic (libraries/AP_Math/definitions.h: LATLON_TO_M, the
+# metres of 1e-7 deg on a sphere of RADIUS_OF_EARTH 6378100 m, and LATLON_TO_M_INV)
+LATLON_TO_M = 0.011131884502145034
+LATLON_TO_M_INV = 89.83204953368922
+
+
+def home_e7(lat_deg: float, lon_deg: float, h_m: float) -> tuple[int, int, int]:
+    """SITL's home from ``--custom-location=LAT,LON,ALT,YAW``: ``SITL_State::parse_home``
+    (libraries/AP_HAL_SITL/SITL_cmdline.cpp) stores ``static_cast<int32_t>(strtod(s) * 1.0e7)``
+    (truncation) and the altitude in cm likewise."""
+    return int(lat_deg * 1e7), int(lon_deg * 1e7), int(h_m * 1e2)
+
+
+def home_text(home: tuple[int, int, int]) -> str:
+    """``LAT,LON,ALT`` text that SITL parses back to exactly ``home`` (1e-7 deg, cm): half a unit
+    away from zero, so its truncation lands on the integer."""
+    def half(v: int, scale: float, places: int) -> str:
+        return f"{(v + (0.5 if v >= 0 else -0.5)) / scale:.{places}f}"
+
+    return f"{half(home[0], 1e7, 8)},{half(home[1], 1e7, 8)},{half(home[2], 1e2, 3)}"
+
+
+def longitude_scale(lat_e7: Array) -> Array:
+    """``Location::longitude_scale`` (libraries/AP_Common/Location.cpp): cos of the latitude
+    (1e-7 deg), not below 0.01."""
+    return np.maximum(np.cos(np.asarray(lat_e7, dtype=float) * (1.0e-7 * math.pi / 180.0)), 0.01)
+
+
+def simjson_position(lat_rad: Array, lon_rad: Array, h_m: Array, home: tuple[int, int, int]) -> Array:
+    """``position`` [N, E, D] m that SIM_JSON turns into exactly the given lat/lon/height.
+
+    SIM_JSON (``JSON::recv_fdm``, libraries/SITL/SIM_JSON.cpp) takes ``position`` as metres from
+    home, and ``Aircraft::update_position`` (libraries/SITL/SIM_Aircraft.cpp) makes the location
+    ``origin.offset(N, E)`` (origin = home, or where SITL moved it, to the position's own
+    reference) and ``alt = home.alt - D * 100`` (cm). ``Location::offset_latlng``
+    (Location.cpp) adds ``dlat = int32(N * LATLON_TO_M_INV)`` and
+    ``dlng = int64(E * LATLON_TO_M_INV / longitude_scale(lat + dlat / 2))`` to home's 1e-7 deg:
+    a sphere of radius 6378100 m scaled by the cosine of the mid latitude, with no height term.
+    This is its inverse, so ArduPilot's lat/lon are the truth (to its 1e-7 deg, 1.1 cm); the
+    WGS84 curvilinear metres sent before put it 0.37 % of the distance north behind at 32° N.
+    """
+    lat_e7 = np.degrees(np.asarray(lat_rad, dtype=float)) * 1e7
+    lon_e7 = np.degrees(np.asarray(lon_rad, dtype=float)) * 1e7
+    d_lat = lat_e7 - home[0]
+    d_lon = (lon_e7 - home[1] + 1.8e9) % 3.6e9 - 1.8e9
+    north = d_lat * LATLON_TO_M
+    # the latitude offset_latlng scales the east offset at: home + dlat / 2 in C's integer maths
+    dlat_i = np.trunc(north * LATLON_TO_M_INV)
+    mid = home[0] + np.trunc(dlat_i / 2)
+    east = d_lon * LATLON_TO_M * longitude_scale(mid)
+    down = -(np.asarray(h_m, dtype=float) - home[2] * 1e-2)
+    return np.stack([north, east, down], axis=1)
 
 
 def check_finite(chunk: ImuChunk, arrays: dict[str, Array], where: str) -> None:
@@ -203,10 +248,9 @@ class ArdupilotJsonBridge(ImuSink):
         self._last_reply: bytes | None = None
         self._last_reply_at = -math.inf
         self._base_ns: int | None = None
-        self._home: tuple[float, float, float] | None = None
+        self._home: tuple[int, int, int] | None = None  # SITL's home: 1e-7 deg, 1e-7 deg, cm
         if self.opts["home"] is not None:
-            lat, lon, h = self.opts["home"]
-            self._home = (math.radians(lat), math.radians(lon), float(h))
+            self._home = home_e7(*(float(x) for x in self.opts["home"]))
         self.served = 0
         self.resends = 0
         self.restarts = 0
@@ -243,10 +287,10 @@ class ArdupilotJsonBridge(ImuSink):
             return
         if self._sock is None:
             raise SinkError("sitl+ardupilot: write() before open()")
-        if self._home is None:
-            self._home = (
-                float(chunk.imu.lat_rad[0]), float(chunk.imu.lon_rad[0]), float(chunk.imu.h_m[0])
-            )
+        if self._home is None:  # the first sample, to SITL's resolution
+            self._home = (int(round(math.degrees(float(chunk.imu.lat_rad[0])) * 1e7)),
+                          int(round(math.degrees(float(chunk.imu.lon_rad[0])) * 1e7)),
+                          int(round(float(chunk.imu.h_m[0]) * 1e2)))
         bodies = self._bodies(chunk)
         time_ns = chunk.time_ns()
         dt_ns = np.round(chunk.dt_s * 1e9).astype(np.int64)
@@ -272,15 +316,23 @@ class ArdupilotJsonBridge(ImuSink):
     def _announce(self) -> None:
         if self.quiet or self._home is None:
             return
-        lat, lon, h = self._home
         host, port = self.address
         host = "THIS_HOST_IP" if host in ("0.0.0.0", "::") else host
         print(
             f"agisim-replay: ArduPilot JSON backend listening on udp {host}:{port}; start SITL "
-            f"with --model JSON:{host} --custom-location="
-            f"{math.degrees(lat):.8f},{math.degrees(lon):.8f},{h:.2f},0",
+            f"with --model JSON:{host} --custom-location={self.home_location()},0",
             file=sys.stderr,
         )
+        late = [k for k, key in (("geodetic=1", "latitude/longitude/altitude"), ("wind=", "velocity_wind"))
+                if self.opts["geodetic" if k == "geodetic=1" else "wind"]]
+        if late:
+            print(f"agisim-replay: note: {' and '.join(late)} add keys that only newer SIM_JSON reads "
+                  "(its key table of 36 keys); older ones use position (exact) and airspeed", file=sys.stderr)
+
+    def home_location(self) -> str:
+        """The ``LAT,LON,ALT`` of ``--custom-location`` that gives SITL this bridge's home."""
+        assert self._home is not None
+        return home_text(self._home)
 
     def _bodies(self, chunk: ImuChunk) -> list[str]:
         """Per-sample JSON text after the timestamp (vectorised maths, one format per row)."""
@@ -291,7 +343,7 @@ class ArdupilotJsonBridge(ImuSink):
         vel = np.asarray(imu.v_n, dtype=float)
         quat = dcm_to_quat(imu.C_b_n)
         assert self._home is not None
-        pos = ned_offset(imu.lat_rad, imu.lon_rad, imu.h_m, *self._home)
+        pos = simjson_position(imu.lat_rad, imu.lon_rad, imu.h_m, self._home)
         check_finite(
             chunk,
             {"gyro": gyro, "accel": accel, "velocity": vel, "attitude": quat, "position": pos},

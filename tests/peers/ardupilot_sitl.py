@@ -13,13 +13,21 @@ protocol (``libraries/SITL/examples/JSON/readme.md``) and the rules of SIM_JSON'
   ',' or ']'), and as the older ``sscanf("[%f, %f, %f]")`` reads them (strict: the value
   must start with '['), both checked;
 * lockstep: ``frame_count`` increments only after a reply was parsed; no reply within the
-  resend interval -> the same frame is sent again.
+  resend interval -> the same frame is sent again;
+* location: ``position`` [N, E, D] m from home becomes a lat/lon/alt as ``JSON::recv_fdm``
+  (SIM_JSON.cpp: ``position.xy() += origin.get_distance_NE_double(home)``) and
+  ``Aircraft::update_position`` (SIM_Aircraft.cpp: ``location = origin;
+  location.offset(position.x, position.y); location.alt = home.alt - position.z * 100``, and the
+  origin moved to the location once a second) compute it, with ``Location::offset_latlng``,
+  ``get_distance_NE_double`` and ``longitude_scale`` (libraries/AP_Common/Location.cpp) and
+  ``LATLON_TO_M`` (libraries/AP_Math/definitions.h): :class:`SitlLocation`.
 
 Everything is bounded: sockets on 127.0.0.1, finite loops, timeouts.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import socket
 import struct
@@ -151,6 +159,82 @@ class SimJsonReceiver:
         return text
 
 
+LATLON_TO_M = 0.011131884502145034  # AP_Math/definitions.h: 1e-7 deg in m at RADIUS_OF_EARTH 6378100 m
+LATLON_TO_M_INV = 89.83204953368922
+DEG_TO_RAD = math.pi / 180.0
+
+
+def _longitude_scale(lat_e7: int) -> float:
+    """Location::longitude_scale: MAX(cosF(lat * (1.0e-7 * DEG_TO_RAD)), 0.01)."""
+    return max(math.cos(lat_e7 * (1.0e-7 * DEG_TO_RAD)), 0.01)
+
+
+def _c_div(a: int, b: int) -> int:
+    """C integer division (truncates toward zero)."""
+    q = abs(a) // abs(b)
+    return q if (a >= 0) == (b > 0) else -q
+
+
+def _diff_longitude(lon1: int, lon2: int) -> int:
+    """Location::diff_longitude: lon1 - lon2, wrapped at +-180e7."""
+    if (lon1 & 0x80000000) == (lon2 & 0x80000000):
+        return lon1 - lon2
+    d = lon1 - lon2
+    if d > 1800000000:
+        d -= 3600000000
+    elif d < -1800000000:
+        d += 3600000000
+    return d
+
+
+def _wrap_longitude(lon: int) -> int:
+    """Location::wrap_longitude."""
+    if lon > 1800000000:
+        lon = int(lon - 3600000000)
+    elif lon < -1800000000:
+        lon = int(lon + 3600000000)
+    return lon
+
+
+class SitlLocation:
+    """Where SITL puts the vehicle from the ``position`` it is sent (see the module docstring):
+    home and origin as 1e-7 deg integers, alt in cm, all in double precision as SITL builds
+    (ftype double) compute it."""
+
+    def __init__(self, home: tuple[int, int, int]) -> None:
+        self.home = home
+        self.origin = [home[0], home[1]]
+        self.time_now_us = 0.0
+        self.last_timestamp_s: float | None = None
+        self.last_one_hz_ms = 0
+
+    def _distance_ne(self, a: tuple[int, int] | list[int], b: tuple[int, int] | list[int]) -> tuple[float, float]:
+        """a.get_distance_NE_double(b): from a to b, m."""
+        return ((b[0] - a[0]) * LATLON_TO_M,
+                _diff_longitude(b[1], a[1]) * LATLON_TO_M * _longitude_scale(_c_div(a[0] + b[0], 2)))
+
+    def _offset(self, lat: int, lng: int, north: float, east: float) -> tuple[int, int]:
+        """Location::offset_latlng (int32 and int64 truncation of the scaled offsets)."""
+        dlat = int(north * LATLON_TO_M_INV)
+        dlng = int((east * LATLON_TO_M_INV) / _longitude_scale(lat + _c_div(dlat, 2)))
+        return max(-900000000, min(900000000, lat + dlat)), _wrap_longitude(dlng + lng)
+
+    def update(self, timestamp_s: float, position: list[float]) -> tuple[int, int, int]:
+        """(lat 1e-7 deg, lon 1e-7 deg, alt cm) of one received packet."""
+        millis = int(self.time_now_us // 1000)
+        if self.last_timestamp_s is not None and timestamp_s >= self.last_timestamp_s:
+            self.time_now_us += (timestamp_s - self.last_timestamp_s) * 1e6
+        self.last_timestamp_s = timestamp_s
+        dn, de = self._distance_ne(self.origin, self.home[:2])
+        north, east = position[0] + dn, position[1] + de
+        lat, lng = self._offset(self.origin[0], self.origin[1], north, east)
+        alt = int(self.home[2] - position[2] * 100.0)
+        if millis - self.last_one_hz_ms >= 1000:  # update_position: move the origin at 1 Hz
+            self.last_one_hz_ms = millis
+            self.origin = [lat, lng]
+        return lat, lng, alt
+
+
 @dataclass
 class Frame:
     frame_count: int
@@ -158,14 +242,17 @@ class Frame:
     text: str
     values: dict[str, Any]
     found: set[str]
+    location: tuple[int, int, int] | None = None  # where SITL puts the vehicle (with a home)
 
 
 class ArduPilotSitlPeer:
     """Plays SITL: sends servo packets to the backend and parses its replies."""
 
-    def __init__(self, backend: tuple[str, int], channels: int = 16, frame_rate: int = 400) -> None:
+    def __init__(self, backend: tuple[str, int], channels: int = 16, frame_rate: int = 400,
+                 home: tuple[int, int, int] | None = None) -> None:
         assert channels in (16, 32)
         self.backend = backend
+        self.location = SitlLocation(home) if home is not None else None
         self.channels = channels
         self.frame_rate = frame_rate
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -207,7 +294,11 @@ class ArduPilotSitlPeer:
             if parsed is None:
                 self.rejected.append(text)
                 continue
-            return Frame(self.frame_counter, data, text, parsed[0], parsed[1])
+            values = parsed[0]
+            loc = None
+            if self.location is not None and "position" in values:
+                loc = self.location.update(values["timestamp"], values["position"])
+            return Frame(self.frame_counter, data, text, values, parsed[1], loc)
 
     def step(self, timeout: float = 2.0, resend_s: float | None = None) -> Frame | None:
         """One SITL update: output servos, receive the reply, advance frame_counter on success.

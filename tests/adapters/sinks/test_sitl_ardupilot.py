@@ -109,18 +109,17 @@ def test_lockstep_values_match_the_served_chunk(channels: int) -> None:
         np.testing.assert_allclose(C, whole.imu.C_b_n[k], atol=8 * F32)
         required = {"timestamp", "gyro", "accel_body", "position", "velocity", "quaternion"}
         assert required <= frame.found
-    # positions: relative to the first sample, checked against an independent tangent-plane
-    # ECEF difference. Over <60 m the two differ by d^2/(2R) < 0.3 mm; 1 mm tolerance.
+    # positions: from the first sample (the bridge's home), in SIM_JSON's flat-earth metres: the
+    # lat/lon SITL makes of them (the peer's SitlLocation, as SIM_JSON.cpp/Location.cpp do it)
+    # are the truth to ArduPilot's 1e-7 deg (1.1 cm)
+    from peers.ardupilot_sitl import SitlLocation
+
+    sim = SitlLocation(bridge._home)
+    loc = np.array([sim.update(f.values["timestamp"], f.values["position"]) for f in peer.frames], dtype=float)
+    np.testing.assert_allclose(np.radians(loc[:, 0] * 1e-7), whole.imu.lat_rad, rtol=0, atol=2e-9)
+    np.testing.assert_allclose(np.radians(loc[:, 1] * 1e-7), whole.imu.lon_rad, rtol=0, atol=2e-9 / 0.67)
+    np.testing.assert_allclose(loc[:, 2] * 1e-2, whole.imu.h_m, rtol=0, atol=0.011)
     pos = np.array([f.values["position"] for f in peer.frames])
-    r = ecef(whole.imu.lat_rad, whole.imu.lon_rad, whole.imu.h_m)
-    lat0, lon0 = whole.imu.lat_rad[0], whole.imu.lon_rad[0]
-    C_e_n = np.array([
-        [-np.sin(lat0) * np.cos(lon0), -np.sin(lat0) * np.sin(lon0), np.cos(lat0)],
-        [-np.sin(lon0), np.cos(lon0), 0.0],
-        [-np.cos(lat0) * np.cos(lon0), -np.cos(lat0) * np.sin(lon0), -np.sin(lat0)],
-    ])
-    ned = (r - r[0]) @ C_e_n.T
-    np.testing.assert_allclose(pos, ned, atol=1e-3)
     assert np.linalg.norm(pos[-1]) > 5.0  # the test would be empty if nothing moved
 
 
@@ -502,3 +501,69 @@ def test_the_autopilot_gets_its_own_body_imu_and_the_mcap_both(tmp_path: Path) -
     for topic in ("/tf", "/gimbal/joint_states", "/platform/odom"):
         assert both[topic] == one[topic], topic
     assert len(both["/imu/autopilot/data"]) == 200
+
+
+def test_sim_json_turns_position_into_the_true_lat_lon_over_10_km(tmp_path: Path) -> None:
+    """Over a 10 km flight north-east at 32° N, the lat/lon SITL derives from ``position`` (the
+    peer computes it as SIM_JSON.cpp JSON::recv_fdm, SIM_Aircraft.cpp Aircraft::update_position
+    and Location.cpp Location::offset_latlng do, moving origin included) equals the truth within
+    0.1 m; the WGS84 curvilinear metres the bridge used to send would be off by tens of metres."""
+    from agisim_replay.adapters.sinks.sitl_ardupilot import home_e7, simjson_position
+
+    from agisim_replay.core.earth import radii
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port(socket.SOCK_DGRAM)
+    npz = tmp_path / "truth.npz"
+    n = 50 * 170  # 170 s at 50 Hz (ArduPlane's loop rate): 10.2 km at 60 m/s
+    home_deg = (32.0, 52.0, 1500.0)  # synthetic: the flight's start
+    config = RunConfig(
+        source="synthetic:straight?duration=170&heading=45&climb=2", imu="none", imu_rate_hz=50.0, lead_in_s=0,
+        outputs=[f"sitl+ardupilot://127.0.0.1:{port}?home={','.join(map(str, home_deg))}", str(npz)],
+        quiet=True, chunk_s=5.0, sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
+    th, result = run_in_background(config)
+    home = home_e7(*home_deg)
+    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=50, home=home)
+    try:
+        assert peer.run(n, timeout=30.0, resend_s=0.2) == n
+        th.join(30)
+    finally:
+        peer.close()
+    assert result.get("status") == "ok", result.get("error")
+    data = np.load(npz)
+    lat, lon, h = data["plat_lat_rad"], data["plat_lon_rad"], data["plat_h_m"]
+    loc = np.array([f.location for f in peer.frames], dtype=float)
+    R_N, R_E = radii(lat)
+    err_n = (np.radians(loc[:, 0] * 1e-7) - lat) * (R_N + h)
+    err_e = (np.radians(loc[:, 1] * 1e-7) - lon) * (R_E + h) * np.cos(lat)
+    err_d = loc[:, 2] * 1e-2 - h
+    dist = np.hypot((lat - lat[0]) * R_N, (lon - lon[0]) * R_E * np.cos(lat))
+    assert dist[-1] > 10_000.0
+    # ArduPilot keeps 1e-7 deg (1.1 cm) and cm; its moving origin re-bases the east scale (mm)
+    assert np.max(np.hypot(err_n, err_e)) < 0.1 and np.max(np.abs(err_d)) < 0.011
+    # what the old WGS84 curvilinear position would have made of the same flight
+    old = SimJsonCheck(home)
+    R_N0, R_E0 = radii(np.radians(home_deg[0]))
+    lat0, lon0 = np.radians(home_deg[0]), np.radians(home_deg[1])
+    curvilinear = np.stack([(lat - lat0) * (R_N + h), (lon - lon0) * (R_E + h) * np.cos(lat), -(h - home_deg[2])], 1)
+    assert old.max_error_m(curvilinear, lat, lon) > 10.0
+    assert old.max_error_m(simjson_position(lat, lon, h, home), lat, lon) < 0.1
+
+
+class SimJsonCheck:
+    """Runs positions through the peer's SitlLocation (1 s origin moves at 50 Hz) offline."""
+
+    def __init__(self, home: tuple[int, int, int]) -> None:
+        self.home = home
+
+    def max_error_m(self, positions: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> float:
+        from peers.ardupilot_sitl import SitlLocation
+
+        from agisim_replay.core.earth import radii
+
+        sim = SitlLocation(self.home)
+        loc = np.array([sim.update(0.02 * (k + 1), list(p)) for k, p in enumerate(positions)], dtype=float)
+        R_N, R_E = radii(lat)
+        e_n = (np.radians(loc[:, 0] * 1e-7) - lat) * R_N
+        e_e = (np.radians(loc[:, 1] * 1e-7) - lon) * R_E * np.cos(lat)
+        return float(np.max(np.hypot(e_n, e_e)))
