@@ -140,9 +140,10 @@ class Schedule:
     """Absolute wall-clock deadlines for stream times (the clock behind :func:`paced`).
 
     A sample at stream time t is due at ``anchor_wall + (t - anchor_t) / speed + offset``: the
-    anchor is the clock at the first call of :meth:`deadlines`, ``offset`` the time the consumer
-    spent on the first release (its sinks open then, a peer may be awaited), so that set-up
-    never turns into a burst of late samples. A backward jump of the stream clock (a new segment)
+    anchor is the clock at the first call of :meth:`deadlines`; ``offset`` moves the schedule to
+    the first :meth:`wait` (whatever came between is set-up) and adds the time the consumer spent
+    on the first release (its sinks open then, a peer may be awaited), so that set-up never turns
+    into a burst of late samples. A backward jump of the stream clock (a new segment)
     or a forward one longer than ``max_gap_s`` re-anchors the schedule one nominal period after
     the previous sample. Deadlines never accumulate sleeps, so nothing drifts.
     """
@@ -159,6 +160,7 @@ class Schedule:
         self.last_t: float | None = None
         self.offset = 0.0
         self._first = True
+        self._started = False
         self._released_at = 0.0
 
     def deadlines(self, t_s: Array, step_s: float) -> Array:
@@ -184,6 +186,9 @@ class Schedule:
     def wait(self, due_s: float, n_samples: int) -> float:
         """Sleep until deadline ``due_s`` (as :meth:`deadlines` gave it), never returning before
         it; records the lateness of a release of ``n_samples``; returns the clock."""
+        if not self._started:  # the schedule starts with the first release (set-up before it is not lag)
+            self._started = True
+            self.offset = max(self.offset, self.clock() - due_s)
         due = due_s + self.offset
         now = self.clock()
         wait = due - now

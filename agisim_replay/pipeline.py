@@ -730,6 +730,29 @@ def _release_pieces(group: list[ImuChunk], sched: Any) -> Iterator[list[ImuChunk
         sched.consumed()
 
 
+class _SampleClock:
+    """The pacer a lockstep sink calls before each sample it sends (``ImuSink.set_pacer``): waits
+    for the sample's deadline in the run's Schedule; the first release's set-up (the peer
+    connecting) is taken out of the schedule when the second sample is asked for."""
+
+    def __init__(self, sched: Any) -> None:
+        self.sched = sched
+        self.t: Array = np.zeros(0)
+        self.due: Array = np.zeros(0)
+        self.calls = 0
+
+    def group(self, group: list[ImuChunk]) -> None:
+        self.t = np.unique(np.concatenate([c.t_s for c in group]))
+        self.due = self.sched.deadlines(self.t, min(float(c.dt_s[0]) for c in group))
+
+    def __call__(self, t_s: float) -> None:
+        if self.calls == 1:
+            self.sched.consumed()
+        self.calls += 1
+        k = min(int(np.searchsorted(self.t, t_s - 1e-9 * max(1.0, abs(t_s)))), len(self.t) - 1)
+        self.sched.wait(float(self.due[k]), 1)
+
+
 def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = None,
         source: TruthSource | None = None) -> dict[str, Any]:
     """Run source -> core -> every sink. Returns a summary dict (samples, messages from sinks).
@@ -777,6 +800,7 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
     status = "failed"
     failure: tuple[BaseException, ImuSink, float | None] | None = None
     sched: Any = None
+    clock: _SampleClock | None = None
     pacing_stats: Any = None
     stream: Iterator[list[ImuChunk]] | None = None
     group: list[ImuChunk] = []
@@ -810,6 +834,12 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
             pacing_stats = PacingStats()
             sched = Schedule(config.speed or 1.0, stats=pacing_stats)
             stream = prefetched(stream, 1)
+            if live and all(getattr(s, "paces_itself", False) for s in live):
+                # lockstep bridges alone: they wait for each sample's deadline themselves and are
+                # given a second of the stream at a time (no per-sample split or encoding)
+                clock = _SampleClock(sched)
+                for s in live:
+                    s.set_pacer(clock)
         last_segment = -1
         for group in stream:
             if not group:
@@ -830,9 +860,12 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
                     log.info("segment %d starts at t = %.3f s", primary.segment, primary.t_s[0])
                 last_segment = primary.segment
             before = {id(s): (s.samples_sent(), has[id(s)]) for s in lockstep}
-            # paced: sample by sample; lockstep peers pacing themselves: a second of the stream at a
-            # time, so that the files (MCAP: chunks of 1 s in live runs) keep up with the peers
-            pieces = (_release_pieces(group, sched) if sched is not None
+            if clock is not None:
+                clock.group(group)
+            # paced: sample by sample; lockstep peers pacing themselves (lockstep, or --realtime with
+            # only self-pacing bridges): a second of the stream at a time, so that the files (MCAP:
+            # chunks of 1 s in live runs) keep up with the peers
+            pieces = (_release_pieces(group, sched) if sched is not None and clock is None
                       else _seconds(group) if lockstep else [group])
             for piece in pieces:
                 for s in live:
@@ -912,7 +945,7 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
         messages.append(pacing_stats.line())
     # the source's provenance after the run (a live source learns its events as it flies)
     return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe(),
-            "lead_in_s": sim.lead_in_s}
+            "lead_in_s": sim.lead_in_s, "pacing": pacing_stats.summary() if pacing_stats is not None else None}
 
 
 __all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry", "make_run_source",

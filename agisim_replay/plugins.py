@@ -123,6 +123,14 @@ class ImuSink(ABC):
         for chunk in chunks:
             self.write(chunk)
 
+    #: True for lockstep sinks that take a pacer (``set_pacer``) and wait, before each sample
+    #: they send, for its wall-clock deadline: a paced run then gives them whole chunks.
+    paces_itself: bool = False
+
+    def set_pacer(self, pacer: Any) -> None:  # noqa: B027 - optional hook
+        """``pacer(t_s)`` blocks until the wall-clock deadline of stream time ``t_s`` (None: no
+        pacing). Called by the pipeline before writing, for sinks with ``paces_itself``."""
+
     def samples_sent(self) -> int:
         """Lockstep sinks: how many samples the peer has been sent in total (the pipeline
         keeps the other outputs to exactly those when this sink fails)."""

@@ -19,7 +19,7 @@ import threading
 import time
 
 import numpy as np
-from agisim_replay.adapters.sinks.sitl_ardupilot import ArdupilotJsonBridge
+from agisim_replay.adapters.sinks.sitl_ardupilot import ArdupilotJsonBridge, home_e7
 from agisim_replay.adapters.sinks.sitl_px4 import Px4SimulatorBridge
 
 from agisim_replay.pipeline import simulate
@@ -36,8 +36,8 @@ def bench_ardupilot(chunk) -> tuple[float, float]:  # noqa: ANN001
     bridge = ArdupilotJsonBridge("sitl+ardupilot://127.0.0.1:0?connect_timeout_s=10",
                                  {"quiet": True})
     bridge.open(info(chunk))
-    bridge._home = (float(chunk.imu.lat_rad[0]), float(chunk.imu.lon_rad[0]),
-                    float(chunk.imu.h_m[0]))
+    bridge._home = home_e7(float(np.degrees(chunk.imu.lat_rad[0])), float(np.degrees(chunk.imu.lon_rad[0])),
+                           float(chunk.imu.h_m[0]))
     t = time.perf_counter()
     bridge._bodies(chunk)
     encode = n / (time.perf_counter() - t)

@@ -223,6 +223,7 @@ class ArdupilotJsonBridge(ImuSink):
     lockstep = True
     section = "ardupilot"
     imu_mount = "body"  # an autopilot's own IMU is fixed to the airframe (the gimbal IMU is a payload's)
+    paces_itself = True  # --realtime: waits for each sample's deadline before sending it
     lead_in_s = 30.0  # the estimator aligns and the sensors calibrate while the vehicle is still
 
     OPTIONS: dict[str, tuple[Callable[[Any, str], Any], Any]] = {
@@ -242,6 +243,7 @@ class ArdupilotJsonBridge(ImuSink):
         self.host, self.port, query = parse_endpoint(target, 9002)
         self.opts = collect_options(self.OPTIONS, query, options, "sitl+ardupilot")
         self.quiet = bool(options.get("quiet", False))
+        self._pacer: Any = None
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         self._last_fc: int | None = None
@@ -260,6 +262,9 @@ class ArdupilotJsonBridge(ImuSink):
         self.channels: int | None = None
 
     # ------------------------------------------------------------- ImuSink
+    def set_pacer(self, pacer: Any) -> None:
+        self._pacer = pacer
+
     def sensor_needs(self) -> dict[str, dict[str, Any]]:
         """``airspeed=1``: the run's airspeed truth along the airframe x axis (with ``wind``)."""
         if not self.opts["airspeed"]:
@@ -297,6 +302,8 @@ class ArdupilotJsonBridge(ImuSink):
         if self.served == 0 and self._peer is None:
             self._announce()
         for k in range(n):
+            if self._pacer is not None:
+                self._pacer(float(chunk.t_s[k]))  # --realtime/--speed: the sample's deadline
             self._serve(bodies[k], int(time_ns[k]), int(dt_ns[k]))
 
     def close(self, status: str) -> str | None:

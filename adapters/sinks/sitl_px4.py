@@ -55,7 +55,7 @@ from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from ._options import as_bool, as_choice, as_positive_float, collect_options
+from ._options import as_bool, as_choice, as_nonnegative_float, as_positive_float, collect_options
 from .mavlink_out import gps_velocity_fields
 from .sitl_ardupilot import check_finite, listen_socket, parse_endpoint
 
@@ -156,6 +156,7 @@ class Px4SimulatorBridge(ImuSink):
     lockstep = True
     section = "px4"
     imu_mount = "body"  # an autopilot's own IMU is fixed to the airframe (the gimbal IMU is a payload's)
+    paces_itself = True  # --realtime: waits for each sample's deadline before sending it
     lead_in_s = 30.0  # the estimator aligns and the sensors calibrate while the vehicle is still
 
     OPTIONS: dict[str, tuple[Callable[[Any, str], Any], Any]] = {
@@ -163,6 +164,8 @@ class Px4SimulatorBridge(ImuSink):
         "connect_timeout_s": (as_positive_float, 60.0),
         "signals": (as_choice(("meas", "true")), "meas"),
         "gps_rate_hz": (as_positive_float, 10.0),
+        # what PX4's SITL start-up assumes: px4-rc.mavlinksim sets EKF2_GPS_DELAY 10 (ms)
+        "gps_delay_s": (as_nonnegative_float, 0.010),
         "mag": (as_mag, "wmm"),
         "mag_rate_hz": (as_positive_float, 100.0),
         "baro_rate_hz": (as_positive_float, 50.0),
@@ -182,6 +185,7 @@ class Px4SimulatorBridge(ImuSink):
         self.host, self.port, query = parse_endpoint(target, 4560)
         self.opts = collect_options(self.OPTIONS, query, options, "sitl+px4")
         self.quiet = bool(options.get("quiet", False))
+        self._pacer: Any = None
         mag = self.opts["mag"]
         self._mag_on = not (isinstance(mag, str) and mag == "off")
         # the field model of the run's magnetometer (core.sensors): gauss here, tesla there
@@ -207,12 +211,17 @@ class Px4SimulatorBridge(ImuSink):
         self.state_sent = 0
         self.px4_heartbeat = False
         self._gps = _Rate(1e6 / self.opts["gps_rate_hz"])
+        self._gps_delay_us = int(round(self.opts["gps_delay_s"] * 1e6))
+        self._hist: tuple[Array, ...] | None = None  # truth of the last samples: (t_s, lat, lon, h, v_n)
         self._magrate = _Rate(1e6 / self.opts["mag_rate_hz"])
         self._baro = _Rate(1e6 / self.opts["baro_rate_hz"])
         self._hb = _Rate(1e6)
         self._state = _Rate(None)
 
     # ------------------------------------------------------------- ImuSink
+    def set_pacer(self, pacer: Any) -> None:
+        self._pacer = pacer
+
     def sensor_needs(self) -> dict[str, dict[str, Any]]:
         """PX4 fails a magnetometer or barometer whose values repeat (sensors' DataValidator:
         STALE): HIL_SENSOR carries the run's sensor models, with their noise."""
@@ -256,6 +265,8 @@ class Px4SimulatorBridge(ImuSink):
                 self._t0_us, self._wall0 = t_us, time.monotonic()
             else:
                 self._wait_turn(t_us)
+            if self._pacer is not None:
+                self._pacer(float(chunk.t_s[k]))  # --realtime/--speed: the sample's deadline
             self._send(self._pack(rows, k, t_us, int(time_ns[k])))
             self.sent += 1
 
@@ -360,9 +371,10 @@ class Px4SimulatorBridge(ImuSink):
                 self._receive(remaining)
             self._actuators_pending = 0
             return
-        # free-running at the real-time rate until the first actuator message
+        # free-running at the real-time rate until the first actuator message (a paced run's
+        # pacer sets the rate itself: at its speed)
         assert self._wall0 is not None
-        target = self._wall0 + (t_us - self._t0_us) * 1e-6
+        target = self._wall0 + (t_us - self._t0_us) * 1e-6 if self._pacer is None else 0.0
         while True:
             if self._actuators_pending and self.opts["lockstep"]:
                 self.lockstep_active = True
@@ -415,6 +427,7 @@ class Px4SimulatorBridge(ImuSink):
                              "attitude": quat, "height": imu.h_m}, "sitl+px4")
         true = chunk.true
         gps = _hil_gps_fields(imu.lat_rad, imu.lon_rad, np.asarray(imu.h_m), v_n)
+        gps |= _hil_gps_fields(*self._delayed_truth(chunk), prefix="d_")
         if "gnss_valid" in chunk.extra:  # the run's virtual GNSS (--gnss) replaces the truth fixes
             ex = chunk.extra
             valid = np.asarray(ex["gnss_valid"], dtype=bool)
@@ -438,6 +451,25 @@ class Px4SimulatorBridge(ImuSink):
             "tas_cms": np.clip(np.round(u * 100), 0, 65535).astype(np.int64).tolist(),
         }
 
+    def _delayed_truth(self, chunk: ImuChunk) -> tuple[Array, Array, Array, Array]:
+        """(lat, lon, h, v_n) of b_I ``gps_delay_s`` before each sample: a fix sent with a
+        HIL_SENSOR describes the vehicle that long ago, the delay PX4 compensates by
+        EKF2_GPS_DELAY (linear between the samples; the first samples of a stream hold its
+        first state). The last samples are carried to the next chunk."""
+        imu = chunk.imu
+        cols = (np.asarray(chunk.t_s, dtype=float), np.asarray(imu.lat_rad, dtype=float),
+                np.asarray(imu.lon_rad, dtype=float), np.asarray(imu.h_m, dtype=float), np.asarray(imu.v_n, dtype=float))
+        if self._hist is not None and self._hist[0][-1] < cols[0][0]:
+            cols = tuple(np.concatenate([h, c]) for h, c in zip(self._hist, cols, strict=True))
+        t = cols[0]
+        delay = self.opts["gps_delay_s"]
+        want = np.asarray(chunk.t_s, dtype=float) - delay
+        out = [np.interp(want, t, c) for c in cols[1:4]]
+        out.append(np.stack([np.interp(want, t, cols[4][:, i]) for i in range(3)], axis=1))
+        keep = t >= t[-1] - delay - 2.0 * float(chunk.dt_s[-1])
+        self._hist = tuple(c[keep] for c in cols)
+        return out[0], out[1], out[2], out[3]
+
     def _pack(self, r: dict[str, list[Any]], k: int, t_us: int, t_abs_ns: int) -> bytes:
         m = _mavlink2()
         mav = self._mav
@@ -460,9 +492,11 @@ class Px4SimulatorBridge(ImuSink):
             o["sensor_id"]).pack(mav))
         virtual = "gnss_valid" in r
         if r["gnss_valid"][k] if virtual else self._gps.due(t_us):
-            g = "g_" if virtual else ""
+            g = "g_" if virtual else "d_"
             vn = r[g + "vned_cms"][k]
-            t_gps = t_abs_ns // 1000 if self._epoch_ns > 0 else t_us
+            # time_usec: the fix's time of validity (UTC when the stream has a real epoch)
+            lag = 0 if virtual else self._gps_delay_us
+            t_gps = max(0, t_abs_ns // 1000 - lag if self._epoch_ns > 0 else t_us - lag)
             out.append(m.MAVLink_hil_gps_message(
                 t_gps, 3, r[g + "lat_e7"][k], r[g + "lon_e7"][k], r[g + "alt_mm"][k],
                 int(round(o["gps_eph_m"] * 100)), int(round(o["gps_epv_m"] * 100)),

@@ -243,6 +243,7 @@ class Frame:
     values: dict[str, Any]
     found: set[str]
     location: tuple[int, int, int] | None = None  # where SITL puts the vehicle (with a home)
+    arrival_s: float = 0.0  # time.monotonic() when the reply's datagram was received
 
 
 class ArduPilotSitlPeer:
@@ -287,6 +288,7 @@ class ArduPilotSitlPeer:
                 data, _ = self.sock.recvfrom(65000)
             except (TimeoutError, ConnectionRefusedError):
                 return None
+            arrival = time.monotonic()
             text = self.receiver.feed(data)
             if text is None:
                 continue
@@ -298,7 +300,7 @@ class ArduPilotSitlPeer:
             loc = None
             if self.location is not None and "position" in values:
                 loc = self.location.update(values["timestamp"], values["position"])
-            return Frame(self.frame_counter, data, text, values, parsed[1], loc)
+            return Frame(self.frame_counter, data, text, values, parsed[1], loc, arrival)
 
     def step(self, timeout: float = 2.0, resend_s: float | None = None) -> Frame | None:
         """One SITL update: output servos, receive the reply, advance frame_counter on success.

@@ -567,3 +567,45 @@ class SimJsonCheck:
         e_n = (np.radians(loc[:, 0] * 1e-7) - lat) * R_N
         e_e = (np.radians(loc[:, 1] * 1e-7) - lon) * R_E * np.cos(lat)
         return float(np.max(np.hypot(e_n, e_e)))
+
+
+def test_realtime_paces_the_lockstep_bridge_without_drift() -> None:
+    """--speed 4 over 60 s of stream (15 s of wall time, a CI-friendly stand-in for --realtime
+    over 60 s: the schedule is the same, divided by the speed): every reply leaves within a few
+    ms of its wall-clock deadline, never early, and the lag does not grow over the run. (25 Hz:
+    the test's Python peer, which parses each reply in ~1 ms and shares the GIL with the bridge,
+    keeps up with 100 replies a second with room to spare; a real SITL is another process.)"""
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port(socket.SOCK_DGRAM)
+    speed, rate, n = 4.0, 25.0, 1500
+    config = RunConfig(source="synthetic:straight?duration=60", imu="none", imu_rate_hz=rate, lead_in_s=0,
+                       outputs=[f"sitl+ardupilot://127.0.0.1:{port}"], speed=speed, quiet=True,
+                       sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
+    th, result = run_in_background(config)
+    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=25)
+    try:
+        assert peer.run(n, timeout=30.0, resend_s=0.2) == n
+        th.join(30)
+    finally:
+        peer.close()
+    assert result.get("status") == "ok", result.get("error")
+    ts = np.array([f.values["timestamp"] for f in peer.frames])
+    wall = np.array([f.arrival_s for f in peer.frames])
+    # the wall time each reply arrived, against the time it was due (stream time / speed, from
+    # the first reply)
+    lag = (wall - wall[0]) - (ts - ts[0]) / speed
+    # never early: a reply leaves no sooner than its deadline (less the first reply's own
+    # latency over loopback, ~0.1-1 ms, by which the anchor is late)
+    assert lag.min() > -1e-3
+    # the bridge releases the samples within 5 ms of their deadlines (its own lateness record;
+    # on a shared 2-core machine under load some are later: the median)
+    pacing = result["pacing"]
+    assert pacing["samples"] == n and pacing["p50_us"] < 5000
+    # at the peer (a thread of this process: its wake-up adds a few ms under load)
+    assert np.percentile(lag, 50) < 10e-3
+    # no drift: deadlines are absolute, so the best lag of the last 10 s of stream (a sample that
+    # met no load) is that of the first 10 s; an error that accumulated per sample (a sleep
+    # instead of a deadline: ~0.1 ms each) would have added 150 ms by the end
+    k = int(10 * rate)
+    assert abs(lag[-k:].min() - lag[1:k].min()) < 2e-3

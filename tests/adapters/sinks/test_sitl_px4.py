@@ -145,15 +145,18 @@ def test_lockstep_values_and_rates() -> None:
             gps_idx.append(seen - 1)  # a HIL_GPS follows the HIL_SENSOR of its sample
     assert gps_idx == list(range(0, n, 20))  # every 100 ms of simulation time
     for g, s in zip(rx.gps, gps_idx, strict=True):
+        # the default gps_delay_s 10 ms (PX4 SITL's EKF2_GPS_DELAY): two 5 ms samples before
+        # the HIL_SENSOR it follows (the first holds the stream's first state)
+        v = max(s - 2, 0)
         assert g.fix_type == 3 and g.satellites_visible == 10
-        assert g.lat == round(np.degrees(whole.imu.lat_rad[s]) * 1e7)
-        assert g.lon == round(np.degrees(whole.imu.lon_rad[s]) * 1e7)
-        assert g.alt == round(whole.imu.h_m[s] * 1e3)
-        np.testing.assert_array_equal([g.vn, g.ve, g.vd], np.round(whole.imu.v_n[s] * 100))
-        cog = np.degrees(np.arctan2(whole.imu.v_n[s, 1], whole.imu.v_n[s, 0])) % 360
+        assert g.lat == round(np.degrees(whole.imu.lat_rad[v]) * 1e7)
+        assert g.lon == round(np.degrees(whole.imu.lon_rad[v]) * 1e7)
+        assert g.alt == round(whole.imu.h_m[v] * 1e3)
+        np.testing.assert_array_equal([g.vn, g.ve, g.vd], np.round(whole.imu.v_n[v] * 100))
+        cog = np.degrees(np.arctan2(whole.imu.v_n[v, 1], whole.imu.v_n[v, 0])) % 360
         assert g.cog == round(cog * 100) % 36000
         assert g.eph == 50 and g.epv == 80
-        assert g.time_usec == t_ns[s] // 1000  # UTC: the stream has a real epoch
+        assert g.time_usec == t_ns[s] // 1000 - 10_000  # UTC of its validity: the stream has an epoch
     # ground truth at the interval PX4 asked for (5 ms = every sample), from the moment its
     # request was read (the first sample may race it)
     assert n - 2 <= len(rx.states) <= n
@@ -361,7 +364,9 @@ def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path)
     np.testing.assert_allclose(t_us, 4000 * np.arange(1, n + 1), atol=1)
     assert len(peer.rx.gps) == 10
     g = peer.rx.gps[3]
-    assert abs(g.lat - np.degrees(data["imu_lat_rad"][75]) * 1e7) <= 1  # 0.3 s: sample 75
+    # 0.3 s: the HIL_SENSOR of sample 75; the fix describes the vehicle 10 ms (gps_delay_s) before
+    lat_valid = np.interp(data["t_s"][75] - 0.010, data["t_s"], data["imu_lat_rad"])
+    assert abs(g.lat - np.degrees(lat_valid) * 1e7) <= 1
 
 
 def test_config_values_may_be_typed() -> None:
@@ -487,3 +492,67 @@ def test_airspeed_is_along_the_airframe_even_with_the_gimbal_imu() -> None:
     u = 60.0 - (wind[0] * np.cos(psi) + wind[1] * np.sin(psi))
     # 1.05 Pa of noise on ½ρu² at 61 m/s: 0.016 m/s per sample; the path's speed is 60 m/s to 0.1 %
     assert abs(np.mean(tas) - u) < 0.07 and np.std(tas) < 0.05
+
+
+@pytest.mark.parametrize("delay_s", [None, 0.037])
+def test_hil_gps_arrives_with_the_configured_latency(tmp_path: Path, delay_s: float | None) -> None:
+    """Each HIL_GPS describes the vehicle ``gps_delay_s`` before the HIL_SENSOR it follows (PX4
+    stamps a fix when it arrives and subtracts EKF2_GPS_DELAY, which PX4's SITL start-up sets to
+    10 ms: the default); 37 ms falls between two 4 ms samples and is interpolated."""
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port()
+    npz = tmp_path / "truth.npz"
+    px4 = {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"} | (
+        {} if delay_s is None else {"gps_delay_s": delay_s})
+    config = RunConfig(
+        source="synthetic:straight?duration=3&speed=60", outputs=[f"sitl+px4://127.0.0.1:{port}", str(npz)],
+        imu_rate_hz=250.0, quiet=True, lead_in_s=0, gimbal="off", imu="none", sink_options={"px4": px4},
+    )
+    result, peer = run_against_peer(config, port, 750)
+    data = np.load(npz)
+    delay = 0.010 if delay_s is None else delay_s
+    seen, lags = 0, []
+    for kind in peer.rx.order:
+        seen += kind == "HIL_SENSOR"
+        if kind != "HIL_GPS":
+            continue
+        g = peer.rx.gps[len(lags)]
+        k = seen - 1  # the sample whose HIL_SENSOR it follows
+        t_arrive = data["t_s"][k]
+        if t_arrive - delay < data["t_s"][0]:
+            lags.append(None)
+            continue
+        lat_valid = np.degrees(np.interp(t_arrive - delay, data["t_s"], data["plat_lat_rad"])) * 1e7
+        lat_now = np.degrees(data["plat_lat_rad"][k]) * 1e7
+        assert abs(g.lat - lat_valid) <= 0.6  # 1e-7 deg rounding
+        assert abs(lat_now - lat_valid) > 5  # 60 m/s x delay: 0.6 m or 2.2 m, 5-20 units of 1e-7 deg
+        # time_usec is the fix's time of validity on the bridge's clock (µs from the start of
+        # the first interval, t_s[0] - dt: the stream has no epoch)
+        lags.append(t_arrive - (g.time_usec * 1e-6 + data["t_s"][0] - 0.004))
+    assert len(lags) == 30 and all(abs(x - delay) < 2e-6 for x in lags if x is not None)
+
+
+def test_speed_paces_the_px4_bridge_in_lockstep() -> None:
+    """--speed 2: HIL_SENSOR leaves at stream time / 2, lockstep kept (one per actuator reply);
+    before this the bridge ran as fast as PX4 answered (a 200 s flight in 33 s). (50 Hz: the
+    test's peer parses four MAVLink messages a sample in this process, sharing the GIL; 100
+    samples a second leave it room.)"""
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port()
+    speed, n = 2.0, 500
+    config = RunConfig(source="synthetic:straight?duration=10", outputs=[f"sitl+px4://127.0.0.1:{port}"],
+                       imu_rate_hz=50.0, quiet=True, lead_in_s=0, imu="none", speed=speed,
+                       sink_options={"px4": {"connect_timeout_s": 20, "timeout_s": 10, "mag": "dipole"}})
+    result, peer = run_against_peer(config, port, n)
+    assert result["status"] == "ok" and len(peer.rx.sensors) == n and peer.clock_errors == 0
+    assert any("lockstep from sample" in m for m in result["messages"])
+    t = np.array([m.time_usec for m in peer.rx.sensors]) * 1e-6
+    arr = np.array(peer.rx.arrival_s)
+    lag = (arr - arr[0]) - (t - t[0]) / speed
+    # never early; before lockstep (PX4 booting, 10 samples) the bridge sends at 1x, then the
+    # schedule catches up: from the second second on, on time (a loaded machine: the median)
+    assert lag.min() > -1e-3
+    assert arr[-1] - arr[0] > 9.98 / speed - 1e-3
+    assert np.median(lag[100:]) < 10e-3 and result["pacing"]["p50_us"] < 5000
