@@ -423,7 +423,11 @@ class Simulation:
                shift: tuple[float, int] | None) -> list[ImuChunk]:
         """Every instance's chunk for the grid intervals ending at ``t_end`` (grid indices ``ks``)."""
         results = self._mount_blocks(piece, t_end, stream_t0)
-        t_out, epoch = (t_end, t0_ns) if shift is None else (t_end + shift[0], t0_ns - shift[1])
+        # a lead-in of S s puts the flight S later on the stream clock (t_s + S); with an epoch (a
+        # log's UTC) the epoch moves S back, so the flight keeps its absolute times (a stream
+        # without one, epoch 0, starts at the lead-in instead: times may not be negative)
+        t_out, epoch = (t_end, t0_ns) if shift is None else (
+            t_end + shift[0], t0_ns - shift[1] if t0_ns >= shift[1] else t0_ns)
         out: list[ImuChunk] = []
         for imu in self.imus:
             true, imu_truth, plat, ang, extra, closed = results[id(imu.mount)]
