@@ -236,6 +236,7 @@ class ArdupilotJsonBridge(ImuSink):
         "airspeed": (as_bool, False),
         "on_restart": (as_choice(("continue", "error")), "continue"),
         "resend_guard_s": (as_nonnegative_float, 0.5),
+        "resume": (as_bool, True),
     }
 
     def __init__(self, target: str, options: dict[str, Any]) -> None:
@@ -254,6 +255,9 @@ class ArdupilotJsonBridge(ImuSink):
         if self.opts["home"] is not None:
             self._home = home_e7(*(float(x) for x in self.opts["home"]))
         self.served = 0
+        self.skipped = 0
+        self._skip: int | None = None  # samples to skip (None: SITL not heard from yet)
+        self._held: tuple[ServoPacket, Any] | None = None  # the first packet, answered by the first sample
         self.resends = 0
         self.restarts = 0
         self.ignored = 0
@@ -299,9 +303,15 @@ class ArdupilotJsonBridge(ImuSink):
         bodies = self._bodies(chunk)
         time_ns = chunk.time_ns()
         dt_ns = np.round(chunk.dt_s * 1e9).astype(np.int64)
-        if self.served == 0 and self._peer is None:
+        if self.served == 0 and self._peer is None and self._skip is None:
             self._announce()
         for k in range(n):
+            if self._skip is None:
+                self._first_contact()
+            if self._skip:  # a new bridge for a SITL that is running: resume where its stream was
+                self._skip -= 1
+                self.skipped += 1
+                continue
             if self._pacer is not None:
                 self._pacer(float(chunk.t_s[k]))  # --realtime/--speed: the sample's deadline
             self._serve(bodies[k], int(time_ns[k]), int(dt_ns[k]))
@@ -314,6 +324,8 @@ class ArdupilotJsonBridge(ImuSink):
             return None
         peer = f"{self._peer[0]}:{self._peer[1]}" if self._peer else "?"
         extra = f", autopilot frame rate {self.frame_rate_hz} Hz" if self.frame_rate_hz else ""
+        if self.skipped:
+            extra += f", resumed at sample {self.skipped}"
         return (
             f"ArduPilot SITL {peer}: served {self.served} samples ({self.channels}-channel "
             f"packets, {self.resends} resends answered, {self.restarts} restarts{extra})"
@@ -390,13 +402,26 @@ class ArdupilotJsonBridge(ImuSink):
             out.append(text + "}\n")
         return out
 
-    def _serve(self, body: str, t_ns: int, dt_ns: int) -> None:
-        """Wait for the next new frame (answering resends meanwhile), reply with this sample."""
+    def _first_contact(self) -> None:
+        """Wait for SITL's first servo packet (kept: the first sample answers it). Its
+        ``frame_count`` is the number of frames SITL has stepped: SIM_JSON (``JSON::recv_fdm``)
+        counts one per sensor packet it accepted since it started, so a SITL that was flown by an
+        earlier bridge asks for sample ``frame_count`` of the same stream: with ``resume=1`` this
+        bridge skips to it (the physics time going on from there), so the vehicle goes on where
+        it was instead of jumping back to the start."""
+        pkt, addr = self._next_packet(self.opts["connect_timeout_s"])
+        self._held = (pkt, addr)
+        self._skip = pkt.frame_count if self.opts["resume"] else 0
+        if self._skip and not self.quiet:
+            print(f"agisim-replay: ArduPilot SITL at {addr[0]}:{addr[1]} has run {pkt.frame_count} frames: "
+                  f"resuming the stream at sample {pkt.frame_count} (resume=0 starts it again)", file=sys.stderr)
+
+    def _next_packet(self, wait: float, deadline: float | None = None) -> tuple[ServoPacket, Any]:
+        """The next servo packet (the newest queued), waiting until ``deadline`` (default:
+        ``wait`` s from now; the timeout's message names ``wait``)."""
         sock = self._sock
         assert sock is not None
-        connected = self._peer is not None
-        wait = self.opts["timeout_s"] if connected else self.opts["connect_timeout_s"]
-        deadline = time.monotonic() + wait
+        deadline = time.monotonic() + wait if deadline is None else deadline
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -413,6 +438,18 @@ class ArdupilotJsonBridge(ImuSink):
             if pkt is None:
                 self.ignored += 1
                 continue
+            return pkt, addr
+
+    def _serve(self, body: str, t_ns: int, dt_ns: int) -> None:
+        """Wait for the next new frame (answering resends meanwhile), reply with this sample."""
+        connected = self._peer is not None
+        wait = self.opts["timeout_s"] if connected else self.opts["connect_timeout_s"]
+        deadline = time.monotonic() + wait
+        while True:
+            if self._held is not None:
+                (pkt, addr), self._held = self._held, None
+            else:
+                pkt, addr = self._next_packet(wait, deadline)
             fc = pkt.frame_count
             if self._last_fc is not None and fc == self._last_fc and self._last_reply is not None:
                 if time.monotonic() - self._last_reply_at < self.opts["resend_guard_s"]:
@@ -435,7 +472,9 @@ class ArdupilotJsonBridge(ImuSink):
                 self.restarts += 1
                 self._base_ns = None
             if self._base_ns is None:
-                self._base_ns = t_ns - dt_ns
+                # physics time from the start of the stream's first interval: a resumed stream
+                # goes on with the timestamps the earlier bridge was sending
+                self._base_ns = t_ns - (self.skipped + 1) * dt_ns if self.restarts == 0 else t_ns - dt_ns
             self._peer = addr
             self._last_fc = fc
             self.frame_rate_hz = pkt.frame_rate

@@ -306,7 +306,8 @@ class Px4SimulatorBridge(ImuSink):
         except TimeoutError:
             raise SinkError(
                 f"no PX4 SITL connected to tcp {host}:{port} within {wait:g} s "
-                f"(start it with: make px4_sitl none_iris)"
+                f"(start it with: make px4_sitl none_iris; PX4 connects to its simulator only when it "
+                f"starts, so a new bridge needs a new PX4)"
             ) from None
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setblocking(True)

@@ -609,3 +609,35 @@ def test_realtime_paces_the_lockstep_bridge_without_drift() -> None:
     # instead of a deadline: ~0.1 ms each) would have added 150 ms by the end
     k = int(10 * rate)
     assert abs(lag[-k:].min() - lag[1:k].min()) < 2e-3
+
+
+def test_a_new_bridge_resumes_where_the_stream_was() -> None:
+    """A SITL that an earlier bridge flew 300 frames asks a new bridge (same source and options)
+    for frame 300: the new bridge skips to sample 300 of the stream, bit for bit the sample the
+    earlier run would have served next, with its physics time going on (no jump back to the start,
+    no "physics reset")."""
+    from agisim_replay.pipeline import RunConfig, simulate
+
+    port = free_port(socket.SOCK_DGRAM)
+    common = dict(source="synthetic:turn?duration=60", imu_rate_hz=100.0, seed=6, lead_in_s=1.0, quiet=True)
+    target = f"sitl+ardupilot://127.0.0.1:{port}?connect_timeout_s=20&timeout_s=10"
+    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=100)
+    try:
+        th, first = run_in_background(RunConfig(outputs=[target], duration_s=2.0, **common))
+        assert peer.run(300, timeout=20.0, resend_s=0.2) == 300  # 1 s of lead-in, 2 s of flight
+        th.join(20)
+        assert first.get("status") == "ok", first.get("error")
+        th, second = run_in_background(RunConfig(outputs=[target], duration_s=4.0, **common))
+        assert peer.run(200, timeout=20.0, resend_s=0.2) == 500  # SITL goes on: frames 300..499
+        th.join(20)
+    finally:
+        peer.close()
+    assert second.get("status") == "ok", second.get("error")
+    assert any("resumed at sample 300" in m for m in second["messages"])
+    full = simulate(common["source"], imu_rate_hz=100.0, seed=6, lead_in_s=1.0, duration_s=4.0,
+                    imus=[{"name": "autopilot", "mount": "body", "stream": 1}], gimbal="off",
+                    geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]})
+    gyro = np.array([f.values["gyro"] for f in peer.frames])
+    np.testing.assert_array_equal(gyro, full.meas.omega_ibI_bI[:500])
+    ts = np.array([f.values["timestamp"] for f in peer.frames])
+    np.testing.assert_allclose(ts, 0.01 * np.arange(1, 501), atol=2e-9)  # one clock throughout

@@ -556,3 +556,21 @@ def test_speed_paces_the_px4_bridge_in_lockstep() -> None:
     assert lag.min() > -1e-3
     assert arr[-1] - arr[0] > 9.98 / speed - 1e-3
     assert np.median(lag[100:]) < 10e-3 and result["pacing"]["p50_us"] < 5000
+
+
+def test_a_new_bridge_does_not_resume_px4() -> None:
+    """PX4 connects to its simulator once, at start-up (SimulatorMavlink::run loops on connect()
+    until it succeeds, then only reads; it never reconnects), so a bridge restarted under a running
+    PX4 is never called: the new bridge says so, and a new PX4 starts a new flight. (The ArduPilot
+    bridge resumes instead: SITL keeps sending servo packets to whoever listens.)"""
+    from agisim_replay.pipeline import RunConfig, run
+
+    port = free_port()
+    target = f"sitl+px4://127.0.0.1:{port}?connect_timeout_s=20&timeout_s=10&mag=dipole"
+    config = RunConfig(source="synthetic:turn", outputs=[target], imu_rate_hz=100.0, duration_s=1.0,
+                       lead_in_s=0, quiet=True)
+    result, peer = run_against_peer(config, port, 100)
+    assert result["status"] == "ok" and len(peer.rx.sensors) == 100
+    with pytest.raises(SinkError, match="only when it starts"):
+        run(RunConfig(source="synthetic:turn", outputs=[target.replace("connect_timeout_s=20", "connect_timeout_s=0.5")],
+                      imu_rate_hz=100.0, duration_s=1.0, lead_in_s=0, quiet=True))
