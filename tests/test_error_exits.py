@@ -141,3 +141,13 @@ def test_sitl_that_never_connects_leaves_no_output(tmp_path: Path, capsys: pytes
     lines = error_lines(capsys.readouterr().err)
     assert len(lines) == 1 and "no servo packet" in lines[0] and "no output was written" in lines[0]
     assert not any(p.exists() for p in outs) and not list(tmp_path.iterdir())
+
+
+def test_readme_and_sitl_docs_say_the_same() -> None:
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    sitl = (root / "docs" / "sitl.md").read_text()
+    for doc in (readme, sitl):
+        flat = " ".join(doc.split())
+        assert "exactly the samples" in flat and "never connected" in flat
+        assert "no output" in flat and "one error line" in flat
