@@ -247,3 +247,34 @@ def test_prefetch_close_stops_and_closes_source() -> None:
     gen.close()
     assert closed.is_set()  # the source generator was closed (in its own thread)
     assert not any(t.name == "agisim-prefetch" for t in threading.enumerate())
+
+
+def test_a_lockstep_bridge_paced_at_real_time_for_60_s_keeps_within_5_ms() -> None:
+    """The pacer a lockstep bridge calls before each sample (pipeline._SampleClock on a Schedule),
+    on a simulated clock: 60 s at 400 Hz in chunks, the peer taking 0.1-1.5 ms a step and once
+    stalling 0.3 s, the OS oversleeping up to 2 ms. Every sample leaves at or after its deadline,
+    within 5 ms of it except while catching up the stall, and at the end on time as at the start."""
+    from agisim_replay.pacing import Schedule
+    from agisim_replay.pipeline import _SampleClock
+
+    fc = FakeClock(overshoot_s=0.002, seed=3)
+    sched = Schedule(1.0, clock=fc.clock, sleep=fc.sleep)
+    pacer = _SampleClock(sched)
+    rng = np.random.default_rng(9)
+    rate, n = 400.0, 24000
+    sent, due = [], []
+    for group in stream(rate, n, 2000):
+        pacer.group([group])
+        for t in group.t_s:
+            pacer(float(t))
+            sent.append(fc.now)
+            due.append(float(t))
+            fc.now += rng.uniform(1e-4, 1.5e-3)  # the peer's step
+            if len(sent) == 10000:
+                fc.now += 0.3  # a stall
+    sent, due = np.array(sent), np.array(due)
+    lag = (sent - sent[0]) - (due - due[0])
+    assert lag.min() >= -1e-12  # never early
+    calm = np.r_[0:10000, 10400:n]  # 0.3 s at 400 Hz caught up within 120 samples (1.5 ms each)
+    assert lag[calm].max() < 5e-3
+    assert abs(np.median(lag[-4000:]) - np.median(lag[:4000])) < 2e-4  # no drift over 60 s

@@ -61,6 +61,20 @@ def serve_in_thread(bridge: ArdupilotJsonBridge, chunks: list) -> tuple[threadin
     return th, errors
 
 
+def fly(config: object, port: int, frames: int, **peer: object) -> tuple[dict, ArduPilotSitlPeer]:
+    """Run the pipeline in the background against a SITL peer on ``port`` that steps ``frames``
+    frames (re-sending until the bridge listens); the run's result (checked ok) and the peer."""
+    th, result = run_in_background(config)
+    sitl = ArduPilotSitlPeer(("127.0.0.1", port), **peer)  # type: ignore[arg-type]
+    try:
+        assert sitl.run(frames, timeout=30.0, resend_s=0.2) == frames
+        th.join(30)
+    finally:
+        sitl.close()
+    assert result.get("status") == "ok", result.get("error")
+    return result, sitl
+
+
 def rot_from_quat(q: np.ndarray) -> np.ndarray:
     """Quaternion [w, x, y, z] -> body->NED DCM, written as ArduPilot's rotation_matrix()."""
     w, x, y, z = q
@@ -479,14 +493,7 @@ def test_the_autopilot_gets_its_own_body_imu_and_the_mcap_both(tmp_path: Path) -
     common = dict(source="synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, quiet=True)
     config = RunConfig(outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(mcap)], chunk_s=0.25, lead_in_s=0,
                        sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}}, **common)
-    th, result = run_in_background(config)
-    peer = ArduPilotSitlPeer(("127.0.0.1", port))
-    try:
-        assert peer.run(200, timeout=20.0, resend_s=0.2) == 200
-        th.join(20)
-    finally:
-        peer.close()
-    assert result.get("status") == "ok", result.get("error")
+    result, peer = fly(config, port, 200)
     off = simulate("synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, gimbal="off",
                    geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]}, imus=[{"name": "x", "stream": 1}])
     # the JSON carries repr() of each double: what SIM_JSON reads is the same double
@@ -521,15 +528,8 @@ def test_sim_json_turns_position_into_the_true_lat_lon_over_10_km(tmp_path: Path
         source="synthetic:straight?duration=170&heading=45&climb=2", imu="none", imu_rate_hz=50.0, lead_in_s=0,
         outputs=[f"sitl+ardupilot://127.0.0.1:{port}?home={','.join(map(str, home_deg))}", str(npz)],
         quiet=True, chunk_s=5.0, sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
-    th, result = run_in_background(config)
     home = home_e7(*home_deg)
-    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=50, home=home)
-    try:
-        assert peer.run(n, timeout=30.0, resend_s=0.2) == n
-        th.join(30)
-    finally:
-        peer.close()
-    assert result.get("status") == "ok", result.get("error")
+    result, peer = fly(config, port, n, frame_rate=50, home=home)
     data = np.load(npz)
     lat, lon, h = data["plat_lat_rad"], data["plat_lon_rad"], data["plat_h_m"]
     loc = np.array([f.location for f in peer.frames], dtype=float)
@@ -582,14 +582,7 @@ def test_realtime_paces_the_lockstep_bridge_without_drift() -> None:
     config = RunConfig(source="synthetic:straight?duration=60", imu="none", imu_rate_hz=rate, lead_in_s=0,
                        outputs=[f"sitl+ardupilot://127.0.0.1:{port}"], speed=speed, quiet=True,
                        sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
-    th, result = run_in_background(config)
-    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=25)
-    try:
-        assert peer.run(n, timeout=30.0, resend_s=0.2) == n
-        th.join(30)
-    finally:
-        peer.close()
-    assert result.get("status") == "ok", result.get("error")
+    result, peer = fly(config, port, n, frame_rate=25)
     ts = np.array([f.values["timestamp"] for f in peer.frames])
     wall = np.array([f.arrival_s for f in peer.frames])
     # the wall time each reply arrived, against the time it was due (stream time / speed, from
