@@ -9,6 +9,12 @@
   actuator outputs are not yet published) it answers every HIL_SENSOR with one
   HIL_ACTUATOR_CONTROLS (``time_usec`` = its clock, ``flags`` bit 0 = lockstep).
 
+It connects once, as ``SimulatorMavlink::run`` does (a ``connect()`` loop until the simulator
+accepts, then only reads; no reconnect), and reads what ``SimulatorMavlink::handle_message``
+reads: HIL_SENSOR (``handle_message_hil_sensor``), HIL_GPS (``handle_message_hil_gps``: lat/lon
+1e7 deg, alt mm, eph/epv cm, vel/vn/ve/vd cm/s, cog cdeg, fix_type, satellites_visible, stamped
+when it arrives) and HIL_STATE_QUATERNION (``handle_message_hil_state_quaternion``).
+
 What PX4 makes of HIL_SENSOR follows ``SimulatorMavlink::update_sensors`` (PX4-Autopilot
 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp``): a sensor is updated only when
 its ``fields_updated`` bits are all set; baro ``pressure`` Pa = ``abs_pressure`` hPa × 100 and
