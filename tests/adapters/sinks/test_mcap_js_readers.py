@@ -34,11 +34,15 @@ ENCODINGS = {  # name -> sink options
 }
 SOURCE = "synthetic:turn?duration=4&epoch_ns=1700000000250000000"
 TARGET = "point:32.004,52.002,1400"  # ~450 m north-east of the synthetic start, below it
-#: (file id, encoding, compression, gimbal, gnss)
+#: several IMU instances in one file: each under /imu/<name>/ (the body one in its own frame)
+TWO_IMUS = [{"name": "autopilot", "mount": "body", "l_bcbI_bc": [0.1, 0.0, -0.05], "preset": "consumer-mems"},
+            {"name": "payload", "mount": "gimbal"}]
+#: (file id, encoding, compression, gimbal, gnss, imus)
 CASES = [
-    *[(f"{e}-{c}-sine-gnss", e, c, "sine", True) for e in ENCODINGS for c in ("zstd", "lz4", "none")],
-    *[(f"{e}-zstd-point", e, "zstd", TARGET, False) for e in ENCODINGS],
-    *[(f"{e}-zstd-stabilize-gnss", e, "zstd", "stabilize", True) for e in ENCODINGS],
+    *[(f"{e}-{c}-sine-gnss", e, c, "sine", True, []) for e in ENCODINGS for c in ("zstd", "lz4", "none")],
+    *[(f"{e}-zstd-point", e, "zstd", TARGET, False, []) for e in ENCODINGS],
+    *[(f"{e}-zstd-stabilize-gnss", e, "zstd", "stabilize", True, []) for e in ENCODINGS],
+    *[(f"{e}-zstd-sine-gnss-two-imus", e, "zstd", "sine", True, TWO_IMUS) for e in ENCODINGS],
 ]
 
 
@@ -56,12 +60,12 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     _require_node()
     root = tmp_path_factory.mktemp("js")
     out = {}
-    for name, enc, comp, gimbal, gnss in CASES:
+    for name, enc, comp, gimbal, gnss, imus in CASES:
         path = root / f"{name}.mcap"
         opts = {**ENCODINGS[enc], "compression": comp}
         run(RunConfig(source=SOURCE, outputs=[str(path)], imu_rate_hz=100.0, gimbal=gimbal, seed=3,
                       gnss={"enabled": True, "rate_hz": 5.0} if gnss else {},
-                      sink_options={"mcap": opts}, quiet=True))
+                      sink_options={"mcap": opts}, quiet=True, imus=imus))
         out[name] = path
     return out
 
@@ -80,7 +84,8 @@ def test_js_readers_decode_every_message_like_python(name, digests):
     assert all(t["errors"] == 0 for t in js["topics"].values())
     # every channel carries messages, and the IMU topic every sample (4 s at 100 Hz)
     assert all(t["count"] > 0 for t in js["topics"].values())
-    assert js["topics"]["/imu/data"]["count"] == 400
+    imu_topics = ["/imu/autopilot/data", "/imu/payload/data"] if name.endswith("two-imus") else ["/imu/data"]
+    assert [js["topics"][t]["count"] for t in imu_topics] == [400] * len(imu_topics)
 
 
 def test_comparison_detects_a_changed_value(digests):
