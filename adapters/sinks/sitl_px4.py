@@ -40,7 +40,6 @@ Options (URL query or ``[sink_options.px4]``): ``timeout_s`` (10: longest lockst
 
 from __future__ import annotations
 
-import math
 import select
 import socket
 import sys
@@ -51,11 +50,12 @@ from typing import Any
 import numpy as np
 
 from agisim_replay.core.rotation import dcm_to_quat
-from agisim_replay.errors import PluginError, SinkError, UsageError
+from agisim_replay.core.sensors import FieldModel, dynamic_pressure, forward_airspeed, isa, isa_altitude
+from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import ImuSink
 from agisim_replay.records import ImuChunk, RunInfo
 
-from ._options import as_bool, as_choice, as_positive_float, collect_options
+from ._options import as_bool, as_choice, as_nonnegative_float, as_positive_float, collect_options
 from .mavlink_out import gps_velocity_fields
 from .sitl_ardupilot import check_finite, listen_socket, parse_endpoint
 
@@ -70,11 +70,6 @@ DIFF_PRESS = 0b10000000000
 
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_HIL_STATE_QUATERNION = 115
-
-# IGRF-13 main-field dipole coefficients, epoch 2020.0, nT
-IGRF13_G10, IGRF13_G11, IGRF13_H11 = -29404.8, -1450.9, 4652.5
-GEOMAG_REF_RADIUS_M = 6371200.0
-
 
 def _mavlink2() -> Any:
     from pymavlink.dialects.v20 import common
@@ -113,38 +108,6 @@ def as_year(value: Any, name: str) -> float:
     if not 1900 <= out <= 2100:
         raise UsageError(f"option {name} must be a decimal year, got {value!r}")
     return out
-
-
-def dipole_field_ned(lat_rad: Array, lon_rad: Array, h_m: Array) -> Array:
-    """IGRF-13 (2020) dipole field, NED, nT, on a spherical earth of radius 6371.2 km."""
-    theta = 0.5 * np.pi - np.asarray(lat_rad, dtype=float)  # colatitude (spherical approx.)
-    lam = np.asarray(lon_rad, dtype=float)
-    k = (GEOMAG_REF_RADIUS_M / (GEOMAG_REF_RADIUS_M + np.asarray(h_m, dtype=float))) ** 3
-    a = IGRF13_G11 * np.cos(lam) + IGRF13_H11 * np.sin(lam)
-    b_r = 2.0 * k * (IGRF13_G10 * np.cos(theta) + a * np.sin(theta))
-    b_theta = k * (IGRF13_G10 * np.sin(theta) - a * np.cos(theta))
-    b_lam = k * (IGRF13_G11 * np.sin(lam) - IGRF13_H11 * np.cos(lam))
-    return np.stack([-b_theta, b_lam, -b_r], axis=-1)
-
-
-def isa(h_m: Array) -> tuple[Array, Array, Array]:
-    """ISA pressure (Pa), temperature (K) and density (kg/m³) at height h (m), to 20 km."""
-    h = np.clip(np.asarray(h_m, dtype=float), -500.0, 20000.0)
-    T_trop = 288.15 - 0.0065 * h
-    p_trop = 101325.0 * (T_trop / 288.15) ** 5.255877
-    p_strat = 22632.06 * np.exp(-9.80665 * (h - 11000.0) / (287.053 * 216.65))
-    T = np.where(h <= 11000.0, T_trop, 216.65)
-    p = np.where(h <= 11000.0, p_trop, p_strat)
-    return p, T, p / (287.053 * T)
-
-
-def decimal_year(t_unix_s: float) -> float:
-    import datetime as dt
-
-    d = dt.datetime.fromtimestamp(t_unix_s, tz=dt.UTC)
-    start = dt.datetime(d.year, 1, 1, tzinfo=dt.UTC)
-    end = dt.datetime(d.year + 1, 1, 1, tzinfo=dt.UTC)
-    return d.year + (d - start).total_seconds() / (end - start).total_seconds()
 
 
 class _Rate:
@@ -192,12 +155,17 @@ class Px4SimulatorBridge(ImuSink):
 
     lockstep = True
     section = "px4"
+    imu_mount = "body"  # an autopilot's own IMU is fixed to the airframe (the gimbal IMU is a payload's)
+    paces_itself = True  # --realtime: waits for each sample's deadline before sending it
+    lead_in_s = 30.0  # the estimator aligns and the sensors calibrate while the vehicle is still
 
     OPTIONS: dict[str, tuple[Callable[[Any, str], Any], Any]] = {
         "timeout_s": (as_positive_float, 10.0),
         "connect_timeout_s": (as_positive_float, 60.0),
         "signals": (as_choice(("meas", "true")), "meas"),
         "gps_rate_hz": (as_positive_float, 10.0),
+        # what PX4's SITL start-up assumes: px4-rc.mavlinksim sets EKF2_GPS_DELAY 10 (ms)
+        "gps_delay_s": (as_nonnegative_float, 0.010),
         "mag": (as_mag, "wmm"),
         "mag_rate_hz": (as_positive_float, 100.0),
         "baro_rate_hz": (as_positive_float, 50.0),
@@ -217,17 +185,12 @@ class Px4SimulatorBridge(ImuSink):
         self.host, self.port, query = parse_endpoint(target, 4560)
         self.opts = collect_options(self.OPTIONS, query, options, "sitl+px4")
         self.quiet = bool(options.get("quiet", False))
-        self._geomag: Any = None
-        self._mag_on = not (isinstance(self.opts["mag"], str) and self.opts["mag"] == "off")
-        if isinstance(self.opts["mag"], str) and self.opts["mag"] == "wmm":
-            try:
-                from pygeomag import GeoMag
-            except ModuleNotFoundError as err:
-                raise PluginError(
-                    "sitl+px4 mag=wmm needs the pygeomag package (pip install pygeomag); "
-                    "or use mag=dipole, mag=off or mag=N,E,D"
-                ) from err
-            self._geomag = GeoMag()
+        self._pacer: Any = None
+        mag = self.opts["mag"]
+        self._mag_on = not (isinstance(mag, str) and mag == "off")
+        # the field model of the run's magnetometer (core.sensors): gauss here, tesla there
+        self._field_spec: Any = (mag * 1e-4) if isinstance(mag, np.ndarray) else mag
+        self._field = FieldModel(self._field_spec, self.opts["year"]) if self._mag_on else None
         self._mav = _mavlink2().MAVLink(
             None, srcSystem=self.opts["system_id"], srcComponent=self.opts["component_id"]
         )
@@ -248,12 +211,30 @@ class Px4SimulatorBridge(ImuSink):
         self.state_sent = 0
         self.px4_heartbeat = False
         self._gps = _Rate(1e6 / self.opts["gps_rate_hz"])
+        self._gps_delay_us = int(round(self.opts["gps_delay_s"] * 1e6))
+        self._hist: tuple[Array, ...] | None = None  # truth of the last samples: (t_s, lat, lon, h, v_n)
         self._magrate = _Rate(1e6 / self.opts["mag_rate_hz"])
         self._baro = _Rate(1e6 / self.opts["baro_rate_hz"])
         self._hb = _Rate(1e6)
         self._state = _Rate(None)
 
     # ------------------------------------------------------------- ImuSink
+    def set_pacer(self, pacer: Any) -> None:
+        self._pacer = pacer
+
+    def sensor_needs(self) -> dict[str, dict[str, Any]]:
+        """PX4 fails a magnetometer or barometer whose values repeat (sensors' DataValidator:
+        STALE): HIL_SENSOR carries the run's sensor models, with their noise."""
+        needs: dict[str, dict[str, Any]] = {"baro": {}}
+        if self._mag_on:
+            needs["mag"] = {"field": self._field_spec} | ({"year": self.opts["year"]} if self.opts["year"] else {})
+        if self.opts["airspeed"]:
+            needs["airspeed"] = {}
+        return needs
+
+    def samples_sent(self) -> int:
+        return self.sent
+
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port); useful with port 0."""
@@ -284,6 +265,8 @@ class Px4SimulatorBridge(ImuSink):
                 self._t0_us, self._wall0 = t_us, time.monotonic()
             else:
                 self._wait_turn(t_us)
+            if self._pacer is not None:
+                self._pacer(float(chunk.t_s[k]))  # --realtime/--speed: the sample's deadline
             self._send(self._pack(rows, k, t_us, int(time_ns[k])))
             self.sent += 1
 
@@ -323,7 +306,8 @@ class Px4SimulatorBridge(ImuSink):
         except TimeoutError:
             raise SinkError(
                 f"no PX4 SITL connected to tcp {host}:{port} within {wait:g} s "
-                f"(start it with: make px4_sitl none_iris)"
+                f"(start it with: make px4_sitl none_iris; PX4 connects to its simulator only when it "
+                f"starts, so a new bridge needs a new PX4)"
             ) from None
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setblocking(True)
@@ -388,9 +372,10 @@ class Px4SimulatorBridge(ImuSink):
                 self._receive(remaining)
             self._actuators_pending = 0
             return
-        # free-running at the real-time rate until the first actuator message
+        # free-running at the real-time rate until the first actuator message (a paced run's
+        # pacer sets the rate itself: at its speed)
         assert self._wall0 is not None
-        target = self._wall0 + (t_us - self._t0_us) * 1e-6
+        target = self._wall0 + (t_us - self._t0_us) * 1e-6 if self._pacer is None else 0.0
         while True:
             if self._actuators_pending and self.opts["lockstep"]:
                 self.lockstep_active = True
@@ -409,54 +394,41 @@ class Px4SimulatorBridge(ImuSink):
             self._receive(remaining)
 
     # ------------------------------------------------------------- messages
-    def _field_ned_gauss(self, chunk: ImuChunk) -> Array | None:
-        mag = self.opts["mag"]
-        imu = chunk.imu
-        n = len(chunk)
-        if isinstance(mag, np.ndarray):
-            return np.broadcast_to(mag, (n, 3))
-        if mag == "off":
-            return None
-        if mag == "dipole":
-            return dipole_field_ned(imu.lat_rad, imu.lon_rad, imu.h_m) * 1e-5
-        # WMM at the chunk's end points, linear in between (the field varies over km)
-        year = self.opts["year"]
-        ends = [0, n - 1] if n > 1 else [0]
-        vals = []
-        for k in ends:
-            if year is None:
-                t_unix = (self._epoch_ns + float(chunk.t_s[k]) * 1e9) * 1e-9
-                yr = decimal_year(t_unix) if self._epoch_ns > 0 else 2025.5
-            else:
-                yr = year
-            r = self._geomag.calculate(
-                glat=math.degrees(float(imu.lat_rad[k])), glon=math.degrees(float(imu.lon_rad[k])),
-                alt=float(imu.h_m[k]) * 1e-3, time=yr, allow_date_outside_lifespan=True,
-            )
-            vals.append([r.x, r.y, r.z])
-        v = np.array(vals) * 1e-5  # nT -> gauss
-        if n == 1:
-            return v
-        w = np.linspace(0.0, 1.0, n)[:, None]
-        return v[0] * (1 - w) + v[1] * w
-
     def _rows(self, chunk: ImuChunk) -> dict[str, list[Any]]:
         """Everything per sample, vectorised, as Python lists for the per-message loop."""
         sig = chunk.meas if self.opts["signals"] == "meas" else chunk.true
         imu = chunk.imu
+        ex = chunk.extra
         C = np.asarray(imu.C_b_n, dtype=float)
         v_n = np.asarray(imu.v_n, dtype=float)
-        p, T, rho = isa(imu.h_m)
-        v_b = np.einsum("nji,nj->ni", C, v_n)  # C_n_b v_n
-        u = v_b[:, 0]
-        diff_hpa = 0.5 * rho * u * np.abs(u) * 1e-2
-        B_n = self._field_ned_gauss(chunk)
-        B_b = np.einsum("nji,nj->ni", C, B_n) if B_n is not None else np.zeros((len(chunk), 3))
+        n = len(chunk)
+        # sensors: the run's models (core.sensors, with their errors) from the chunk; a chunk made
+        # without them (not by the pipeline) gets the error-free models
+        if "baro_pressure_pa" in ex:
+            p, T = np.asarray(ex["baro_pressure_pa"], dtype=float), np.asarray(ex["baro_temperature_k"], dtype=float)
+        else:
+            p, T, _ = isa(imu.h_m)
+        plat = chunk.platform
+        u = np.asarray(ex["airspeed_mps"], dtype=float) if "airspeed_mps" in ex else \
+            forward_airspeed(plat.C_b_n, plat.v_n, np.zeros(3))
+        if "diff_pressure_pa" in ex:
+            diff_pa = np.asarray(ex["diff_pressure_pa"], dtype=float)
+        else:
+            diff_pa = dynamic_pressure(u, isa(imu.h_m)[2])
+        if not self._mag_on:
+            B_b = np.zeros((n, 3))
+        elif "mag_bI_T" in ex:
+            B_b = np.asarray(ex["mag_bI_T"], dtype=float) * 1e4  # T -> gauss
+        else:
+            assert self._field is not None
+            B_n = self._field.field_n(imu.lat_rad, imu.lon_rad, imu.h_m, chunk.t_s, chunk.t0_ns)
+            B_b = np.einsum("nji,nj->ni", C, B_n) * 1e4
         quat = dcm_to_quat(C)
         check_finite(chunk, {"accel": sig.f_ibI_bI, "gyro": sig.omega_ibI_bI, "velocity": v_n,
                              "attitude": quat, "height": imu.h_m}, "sitl+px4")
         true = chunk.true
         gps = _hil_gps_fields(imu.lat_rad, imu.lon_rad, np.asarray(imu.h_m), v_n)
+        gps |= _hil_gps_fields(*self._delayed_truth(chunk), prefix="d_")
         if "gnss_valid" in chunk.extra:  # the run's virtual GNSS (--gnss) replaces the truth fixes
             ex = chunk.extra
             valid = np.asarray(ex["gnss_valid"], dtype=bool)
@@ -470,16 +442,34 @@ class Px4SimulatorBridge(ImuSink):
             "mag": B_b.tolist(),
             "press_hpa": (p * 1e-2).tolist(),
             "temp_c": (T - 273.15).tolist(),
-            "alt_m": np.asarray(imu.h_m, dtype=float).tolist(),
-            "diff_hpa": diff_hpa.tolist(),
+            "alt_m": isa_altitude(p).tolist(),  # the pressure altitude of the pressure sent
+            "diff_hpa": (diff_pa * 1e-2).tolist(),
             "quat": quat.tolist(),
             "rates": np.asarray(true.omega_ibI_bI, dtype=float).tolist(),
             "acc_mg": np.stack(
                 [_i16(true.f_ibI_bI[:, i] / 9.80665 * 1e3) for i in range(3)], 1
             ).tolist(),
-            "tas_cms": np.clip(np.round(np.linalg.norm(v_n, axis=1) * 100), 0, 65535)
-            .astype(np.int64).tolist(),
+            "tas_cms": np.clip(np.round(u * 100), 0, 65535).astype(np.int64).tolist(),
         }
+
+    def _delayed_truth(self, chunk: ImuChunk) -> tuple[Array, Array, Array, Array]:
+        """(lat, lon, h, v_n) of b_I ``gps_delay_s`` before each sample: a fix sent with a
+        HIL_SENSOR describes the vehicle that long ago, the delay PX4 compensates by
+        EKF2_GPS_DELAY (linear between the samples; the first samples of a stream hold its
+        first state). The last samples are carried to the next chunk."""
+        imu = chunk.imu
+        cols = (np.asarray(chunk.t_s, dtype=float), np.asarray(imu.lat_rad, dtype=float),
+                np.asarray(imu.lon_rad, dtype=float), np.asarray(imu.h_m, dtype=float), np.asarray(imu.v_n, dtype=float))
+        if self._hist is not None and self._hist[0][-1] < cols[0][0]:
+            cols = tuple(np.concatenate([h, c]) for h, c in zip(self._hist, cols, strict=True))
+        t = cols[0]
+        delay = self.opts["gps_delay_s"]
+        want = np.asarray(chunk.t_s, dtype=float) - delay
+        out = [np.interp(want, t, c) for c in cols[1:4]]
+        out.append(np.stack([np.interp(want, t, cols[4][:, i]) for i in range(3)], axis=1))
+        keep = t >= t[-1] - delay - 2.0 * float(chunk.dt_s[-1])
+        self._hist = tuple(c[keep] for c in cols)
+        return out[0], out[1], out[2], out[3]
 
     def _pack(self, r: dict[str, list[Any]], k: int, t_us: int, t_abs_ns: int) -> bytes:
         m = _mavlink2()
@@ -503,9 +493,11 @@ class Px4SimulatorBridge(ImuSink):
             o["sensor_id"]).pack(mav))
         virtual = "gnss_valid" in r
         if r["gnss_valid"][k] if virtual else self._gps.due(t_us):
-            g = "g_" if virtual else ""
+            g = "g_" if virtual else "d_"
             vn = r[g + "vned_cms"][k]
-            t_gps = t_abs_ns // 1000 if self._epoch_ns > 0 else t_us
+            # time_usec: the fix's time of validity (UTC when the stream has a real epoch)
+            lag = 0 if virtual else self._gps_delay_us
+            t_gps = max(0, t_abs_ns // 1000 - lag if self._epoch_ns > 0 else t_us - lag)
             out.append(m.MAVLink_hil_gps_message(
                 t_gps, 3, r[g + "lat_e7"][k], r[g + "lon_e7"][k], r[g + "alt_mm"][k],
                 int(round(o["gps_eph_m"] * 100)), int(round(o["gps_epv_m"] * 100)),

@@ -15,7 +15,10 @@ chunked run performs exactly the additions of a one-shot run.
 
 Random numbers: each process draws from its own ``SeedSequence(seed, spawn_key=(k,))``
 with a fixed k per process (:data:`PROCESS_KEYS`), so adding a process never shifts the
-others, and the carry holds each generator, so chunked draws equal one-shot draws.
+others, and the carry holds each generator, so chunked draws equal one-shot draws. An IMU
+*instance* of a run (DESIGN §1: several IMUs from one truth) draws from its own seed stream
+s: ``spawn_key=(k, s)`` for s > 0 (stream 0 is the 1-tuple above, the single-IMU draws), so
+two IMUs of one run never share their noise.
 """
 
 from __future__ import annotations
@@ -125,6 +128,7 @@ class ImuErrorModel:
     G_g: Array
     b_a: Array
     b_g: Array
+    stream: int = 0
 
     @cached_property
     def is_error_free(self) -> bool:
@@ -154,23 +158,33 @@ class ImuErrorModel:
                 np.broadcast_to(p.accel_range_mps2, 3).astype(float), np.broadcast_to(p.gyro_range_rps, 3).astype(float))
 
 
-def _rng(seed: int, process: str) -> np.random.Generator:
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(PROCESS_KEYS[process],))))
+def spawn_key(key: int, stream: int = 0) -> tuple[int, ...]:
+    """The ``SeedSequence`` spawn key of random process ``key`` in seed stream ``stream``
+    (stream 0: ``(key,)``, the single-IMU draws; stream s > 0: ``(key, s)``)."""
+    if not isinstance(stream, int) or isinstance(stream, bool) or stream < 0:
+        raise UsageError(f"seed stream must be a non-negative integer, got {stream!r}")
+    return (key,) if stream == 0 else (key, stream)
 
 
-def build_model(params: ImuErrorParams, seed: int) -> ImuErrorModel:
-    """Resolve the seed-drawn parts: random matrices (process "matrices"), turn-on biases."""
+def _rng(seed: int, process: str, stream: int = 0) -> np.random.Generator:
+    ss = np.random.SeedSequence(seed, spawn_key=spawn_key(PROCESS_KEYS[process], stream))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def build_model(params: ImuErrorParams, seed: int, stream: int = 0) -> ImuErrorModel:
+    """Resolve the seed-drawn parts: random matrices (process "matrices"), turn-on biases,
+    from seed stream ``stream`` (see the module docstring)."""
     mats = {n: getattr(params, n).copy() for n in _MAT}
-    rng = _rng(seed, "matrices")
+    rng = _rng(seed, "matrices", stream)
     for name in _MAT:  # fixed order so that each matrix's draw is reproducible
         if name in params.random_matrices:
             scale, kind = params.random_matrices[name]
             r = rng.random((3, 3)) * scale
             mats[name] += np.triu(r) if kind == "upper" else r
-    turn = _rng(seed, "turn_on").standard_normal((2, 3))
+    turn = _rng(seed, "turn_on", stream).standard_normal((2, 3))
     return ImuErrorModel(
         params, seed, mats["M_a"], mats["M_g"], mats["G_g"],
-        params.b_a + params.b_a_sd * turn[0], params.b_g + params.b_g_sd * turn[1],
+        params.b_a + params.b_a_sd * turn[0], params.b_g + params.b_g_sd * turn[1], stream,
     )
 
 
@@ -196,7 +210,7 @@ def initial_carry(model: ImuErrorModel) -> ErrorCarry:
     rngs = {}
     gm = {}
     for proc in ("accel_white", "gyro_white", "accel_gm", "gyro_gm", "accel_rw", "gyro_rw"):
-        g = _rng(model.seed, proc)
+        g = _rng(model.seed, proc, model.stream)
         if proc in ("accel_gm", "gyro_gm"):
             sd = model.params.accel_bi_sd if proc == "accel_gm" else model.params.gyro_bi_sd
             gm[proc] = sd * g.standard_normal(3)
@@ -210,9 +224,9 @@ def _draw(rngs: dict[str, np.random.Generator], proc: str, n: int) -> Array:
     return rngs[proc].standard_normal((n, 3))
 
 
-def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
-    """First-order Gauss–Markov bias b_k = phi b_(k-1) + q w_k per axis from unit white w (N, 3),
-    stationary SD ``sd`` and correlation time ``tau`` (3,), starting after ``b0`` (3,)."""
+def gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tuple[Array, Array]:
+    """First-order Gauss–Markov bias b_k = phi b_(k-1) + q w_k per axis from unit white w (N, m),
+    stationary SD ``sd`` and correlation time ``tau`` (m,), starting after ``b0`` (m,)."""
     phi = np.exp(-dt / tau)
     q = sd * np.sqrt(1.0 - phi * phi)
     out = np.empty_like(w)
@@ -222,7 +236,7 @@ def _gauss_markov(w: Array, sd: Array, tau: Array, dt: float, b0: Array) -> tupl
 
 @kernel
 def _gm_rows(w, phi, q, b0, out):  # pragma: no cover - compiled
-    for j in range(3):
+    for j in range(w.shape[1]):
         b = b0[j]
         for k in range(w.shape[0]):
             b = q[j] * w[k, j] + phi[j] * b
@@ -267,10 +281,10 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
     if on & {"gyro_gm", "gyro_rw"}:
         bias_g = np.broadcast_to(model.b_g, (n, 3)).copy()
     if "accel_gm" in on:
-        b, gm_a = _gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
+        b, gm_a = gauss_markov(_draw(st, "accel_gm", n), p.accel_bi_sd, p.accel_bi_tau_s, dt_s, gm_a)
         bias_a += b
     if "gyro_gm" in on:
-        b, gm_g = _gauss_markov(_draw(st, "gyro_gm", n), p.gyro_bi_sd, p.gyro_bi_tau_s, dt_s, gm_g)
+        b, gm_g = gauss_markov(_draw(st, "gyro_gm", n), p.gyro_bi_sd, p.gyro_bi_tau_s, dt_s, gm_g)
         bias_g += b
     if "accel_rw" in on:
         b = _running_sum(rw_a, _draw(st, "accel_rw", n) * (p.accel_rw * np.sqrt(dt_s)))

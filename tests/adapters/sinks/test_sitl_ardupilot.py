@@ -61,6 +61,20 @@ def serve_in_thread(bridge: ArdupilotJsonBridge, chunks: list) -> tuple[threadin
     return th, errors
 
 
+def fly(config: object, port: int, frames: int, **peer: object) -> tuple[dict, ArduPilotSitlPeer]:
+    """Run the pipeline in the background against a SITL peer on ``port`` that steps ``frames``
+    frames (re-sending until the bridge listens); the run's result (checked ok) and the peer."""
+    th, result = run_in_background(config)
+    sitl = ArduPilotSitlPeer(("127.0.0.1", port), **peer)  # type: ignore[arg-type]
+    try:
+        assert sitl.run(frames, timeout=30.0, resend_s=0.2) == frames
+        th.join(30)
+    finally:
+        sitl.close()
+    assert result.get("status") == "ok", result.get("error")
+    return result, sitl
+
+
 def rot_from_quat(q: np.ndarray) -> np.ndarray:
     """Quaternion [w, x, y, z] -> body->NED DCM, written as ArduPilot's rotation_matrix()."""
     w, x, y, z = q
@@ -109,18 +123,17 @@ def test_lockstep_values_match_the_served_chunk(channels: int) -> None:
         np.testing.assert_allclose(C, whole.imu.C_b_n[k], atol=8 * F32)
         required = {"timestamp", "gyro", "accel_body", "position", "velocity", "quaternion"}
         assert required <= frame.found
-    # positions: relative to the first sample, checked against an independent tangent-plane
-    # ECEF difference. Over <60 m the two differ by d^2/(2R) < 0.3 mm; 1 mm tolerance.
+    # positions: from the first sample (the bridge's home), in SIM_JSON's flat-earth metres: the
+    # lat/lon SITL makes of them (the peer's SitlLocation, as SIM_JSON.cpp/Location.cpp do it)
+    # are the truth to ArduPilot's 1e-7 deg (1.1 cm)
+    from peers.ardupilot_sitl import SitlLocation
+
+    sim = SitlLocation(bridge._home)
+    loc = np.array([sim.update(f.values["timestamp"], f.values["position"]) for f in peer.frames], dtype=float)
+    np.testing.assert_allclose(np.radians(loc[:, 0] * 1e-7), whole.imu.lat_rad, rtol=0, atol=2e-9)
+    np.testing.assert_allclose(np.radians(loc[:, 1] * 1e-7), whole.imu.lon_rad, rtol=0, atol=2e-9 / 0.67)
+    np.testing.assert_allclose(loc[:, 2] * 1e-2, whole.imu.h_m, rtol=0, atol=0.011)
     pos = np.array([f.values["position"] for f in peer.frames])
-    r = ecef(whole.imu.lat_rad, whole.imu.lon_rad, whole.imu.h_m)
-    lat0, lon0 = whole.imu.lat_rad[0], whole.imu.lon_rad[0]
-    C_e_n = np.array([
-        [-np.sin(lat0) * np.cos(lon0), -np.sin(lat0) * np.sin(lon0), np.cos(lat0)],
-        [-np.sin(lon0), np.cos(lon0), 0.0],
-        [-np.cos(lat0) * np.cos(lon0), -np.cos(lat0) * np.sin(lon0), -np.sin(lat0)],
-    ])
-    ned = (r - r[0]) @ C_e_n.T
-    np.testing.assert_allclose(pos, ned, atol=1e-3)
     assert np.linalg.norm(pos[-1]) > 5.0  # the test would be empty if nothing moved
 
 
@@ -263,7 +276,9 @@ def test_optional_fields_parse_with_sim_json_rules() -> None:
         # "velocity" must be found before "velocity_wind" by a first-match parser
         np.testing.assert_allclose(v["velocity"], chunk.imu.v_n[k], rtol=4 * F32)
         np.testing.assert_allclose(v["velocity_wind"], wind)
-        assert v["airspeed"] == pytest.approx(np.linalg.norm(chunk.imu.v_n[k] - wind), rel=1e-12)
+        # the pitot along the airframe's x axis: forward air-relative speed, float32 in SIM_JSON
+        u = (chunk.platform.C_b_n[k].T @ (chunk.imu.v_n[k] - wind))[0]
+        assert v["airspeed"] == pytest.approx(u, rel=1e-12)
         assert v["latitude"] == pytest.approx(np.degrees(chunk.imu.lat_rad[k]), abs=1e-12)
         assert v["longitude"] == pytest.approx(np.degrees(chunk.imu.lon_rad[k]), abs=1e-12)
         assert v["altitude"] == pytest.approx(chunk.imu.h_m[k], abs=1e-9)
@@ -372,8 +387,10 @@ def test_end_to_end_pipeline_with_a_file_written_by_the_same_run(tmp_path: Path)
     npz = tmp_path / "run.npz"
     config = RunConfig(
         source="synthetic:turn", outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(npz)],
-        imu_rate_hz=200.0, duration_s=1.0, chunk_s=0.25, quiet=True, seed=3,
+        imu_rate_hz=200.0, duration_s=1.0, chunk_s=0.25, quiet=True, seed=3, lead_in_s=0,
         sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}},
+        # the file carries the IMU the bridge sends (by default it would get the payload's)
+        imus=[{"name": "autopilot", "mount": "body", "outputs": [f"sitl+ardupilot://127.0.0.1:{port}", str(npz)]}],
     )
     th, result = run_in_background(config)
     peer = ArduPilotSitlPeer(("127.0.0.1", port), channels=32)
@@ -453,3 +470,167 @@ def test_any_finite_values_survive_both_sim_json_readers(gyro, accel, vel) -> No
     assert values["gyro"] == gyro and values["accel_body"] == accel and values["velocity"] == vel
     obj = json.loads(raw)
     assert obj["imu"]["gyro"] == gyro and obj["velocity"] == vel
+
+
+def mcap_messages(path: Path) -> dict[str, list[bytes]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[bytes]] = {}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+def test_the_autopilot_gets_its_own_body_imu_and_the_mcap_both(tmp_path: Path) -> None:
+    """By default the bridge sends the autopilot's body-mounted IMU: bit for bit the IMU of a run
+    whose gimbal is off (at the b_c origin, seed stream 1); the MCAP beside it holds the payload
+    IMU of the gimbal bit for bit as a single-IMU run writes it, and the autopilot's."""
+    from agisim_replay.pipeline import RunConfig, run, simulate
+
+    port = free_port(socket.SOCK_DGRAM)
+    mcap = tmp_path / "run.mcap"
+    common = dict(source="synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, quiet=True)
+    config = RunConfig(outputs=[f"sitl+ardupilot://127.0.0.1:{port}", str(mcap)], chunk_s=0.25, lead_in_s=0,
+                       sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}}, **common)
+    result, peer = fly(config, port, 200)
+    off = simulate("synthetic:turn", imu_rate_hz=200.0, duration_s=1.0, seed=3, gimbal="off",
+                   geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]}, imus=[{"name": "x", "stream": 1}])
+    # the JSON carries repr() of each double: what SIM_JSON reads is the same double
+    np.testing.assert_array_equal([f.values["gyro"] for f in peer.frames], off.meas.omega_ibI_bI)
+    np.testing.assert_array_equal([f.values["accel_body"] for f in peer.frames], off.meas.f_ibI_bI)
+    np.testing.assert_array_equal([f.values["velocity"] for f in peer.frames], off.imu.v_n)
+    single = tmp_path / "single.mcap"
+    run(RunConfig(outputs=[str(single)], **common))
+    both, one = mcap_messages(mcap), mcap_messages(single)
+    for topic in ("data", "increments", "truth", "odom"):
+        assert both[f"/imu/payload/{topic}"] == one[f"/imu/{topic}"], topic
+    for topic in ("/tf", "/gimbal/joint_states", "/platform/odom"):
+        assert both[topic] == one[topic], topic
+    assert len(both["/imu/autopilot/data"]) == 200
+
+
+def test_sim_json_turns_position_into_the_true_lat_lon_over_10_km(tmp_path: Path) -> None:
+    """Over a 10 km flight north-east at 32° N, the lat/lon SITL derives from ``position`` (the
+    peer computes it as SIM_JSON.cpp JSON::recv_fdm, SIM_Aircraft.cpp Aircraft::update_position
+    and Location.cpp Location::offset_latlng do, moving origin included) equals the truth within
+    0.1 m; the WGS84 curvilinear metres the bridge used to send would be off by tens of metres."""
+    from agisim_replay.adapters.sinks.sitl_ardupilot import home_e7, simjson_position
+
+    from agisim_replay.core.earth import radii
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port(socket.SOCK_DGRAM)
+    npz = tmp_path / "truth.npz"
+    n = 50 * 170  # 170 s at 50 Hz (ArduPlane's loop rate): 10.2 km at 60 m/s
+    home_deg = (32.0, 52.0, 1500.0)  # synthetic: the flight's start
+    config = RunConfig(
+        source="synthetic:straight?duration=170&heading=45&climb=2", imu="none", imu_rate_hz=50.0, lead_in_s=0,
+        outputs=[f"sitl+ardupilot://127.0.0.1:{port}?home={','.join(map(str, home_deg))}", str(npz)],
+        quiet=True, chunk_s=5.0, sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
+    home = home_e7(*home_deg)
+    result, peer = fly(config, port, n, frame_rate=50, home=home)
+    data = np.load(npz)
+    lat, lon, h = data["plat_lat_rad"], data["plat_lon_rad"], data["plat_h_m"]
+    loc = np.array([f.location for f in peer.frames], dtype=float)
+    R_N, R_E = radii(lat)
+    err_n = (np.radians(loc[:, 0] * 1e-7) - lat) * (R_N + h)
+    err_e = (np.radians(loc[:, 1] * 1e-7) - lon) * (R_E + h) * np.cos(lat)
+    err_d = loc[:, 2] * 1e-2 - h
+    dist = np.hypot((lat - lat[0]) * R_N, (lon - lon[0]) * R_E * np.cos(lat))
+    assert dist[-1] > 10_000.0
+    # ArduPilot keeps 1e-7 deg (1.1 cm) and cm; its moving origin re-bases the east scale (mm)
+    assert np.max(np.hypot(err_n, err_e)) < 0.1 and np.max(np.abs(err_d)) < 0.011
+    # what the old WGS84 curvilinear position would have made of the same flight
+    old = SimJsonCheck(home)
+    R_N0, R_E0 = radii(np.radians(home_deg[0]))
+    lat0, lon0 = np.radians(home_deg[0]), np.radians(home_deg[1])
+    curvilinear = np.stack([(lat - lat0) * (R_N + h), (lon - lon0) * (R_E + h) * np.cos(lat), -(h - home_deg[2])], 1)
+    assert old.max_error_m(curvilinear, lat, lon) > 10.0
+    assert old.max_error_m(simjson_position(lat, lon, h, home), lat, lon) < 0.1
+
+
+class SimJsonCheck:
+    """Runs positions through the peer's SitlLocation (1 s origin moves at 50 Hz) offline."""
+
+    def __init__(self, home: tuple[int, int, int]) -> None:
+        self.home = home
+
+    def max_error_m(self, positions: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> float:
+        from peers.ardupilot_sitl import SitlLocation
+
+        from agisim_replay.core.earth import radii
+
+        sim = SitlLocation(self.home)
+        loc = np.array([sim.update(0.02 * (k + 1), list(p)) for k, p in enumerate(positions)], dtype=float)
+        R_N, R_E = radii(lat)
+        e_n = (np.radians(loc[:, 0] * 1e-7) - lat) * R_N
+        e_e = (np.radians(loc[:, 1] * 1e-7) - lon) * R_E * np.cos(lat)
+        return float(np.max(np.hypot(e_n, e_e)))
+
+
+def test_realtime_paces_the_lockstep_bridge_without_drift() -> None:
+    """--speed 4 over 60 s of stream (15 s of wall time, a CI-friendly stand-in for --realtime
+    over 60 s: the schedule is the same, divided by the speed): every reply leaves within a few
+    ms of its wall-clock deadline, never early, and the lag does not grow over the run. (25 Hz:
+    the test's Python peer, which parses each reply in ~1 ms and shares the GIL with the bridge,
+    keeps up with 100 replies a second with room to spare; a real SITL is another process.)"""
+    from agisim_replay.pipeline import RunConfig
+
+    port = free_port(socket.SOCK_DGRAM)
+    speed, rate, n = 4.0, 25.0, 1500
+    config = RunConfig(source="synthetic:straight?duration=60", imu="none", imu_rate_hz=rate, lead_in_s=0,
+                       outputs=[f"sitl+ardupilot://127.0.0.1:{port}"], speed=speed, quiet=True,
+                       sink_options={"ardupilot": {"connect_timeout_s": 20, "timeout_s": 10}})
+    result, peer = fly(config, port, n, frame_rate=25)
+    ts = np.array([f.values["timestamp"] for f in peer.frames])
+    wall = np.array([f.arrival_s for f in peer.frames])
+    # the wall time each reply arrived, against the time it was due (stream time / speed, from
+    # the first reply)
+    lag = (wall - wall[0]) - (ts - ts[0]) / speed
+    # never early: a reply leaves no sooner than its deadline (less the first reply's own
+    # latency over loopback, ~0.1-1 ms, by which the anchor is late)
+    assert lag.min() > -1e-3
+    # the bridge releases the samples within 5 ms of their deadlines (its own lateness record;
+    # on a shared 2-core machine under load some are later: the median)
+    pacing = result["pacing"]
+    assert pacing["samples"] == n and pacing["p50_us"] < 5000
+    # at the peer (a thread of this process: its wake-up adds a few ms under load)
+    assert np.percentile(lag, 50) < 10e-3
+    # no drift: deadlines are absolute, so the best lag of the last 10 s of stream (a sample that
+    # met no load) is that of the first 10 s; an error that accumulated per sample (a sleep
+    # instead of a deadline: ~0.1 ms each) would have added 150 ms by the end
+    k = int(10 * rate)
+    assert abs(lag[-k:].min() - lag[1:k].min()) < 2e-3
+
+
+def test_a_new_bridge_resumes_where_the_stream_was() -> None:
+    """A SITL that an earlier bridge flew 300 frames asks a new bridge (same source and options)
+    for frame 300: the new bridge skips to sample 300 of the stream, bit for bit the sample the
+    earlier run would have served next, with its physics time going on (no jump back to the start,
+    no "physics reset")."""
+    from agisim_replay.pipeline import RunConfig, simulate
+
+    port = free_port(socket.SOCK_DGRAM)
+    common = dict(source="synthetic:turn?duration=60", imu_rate_hz=100.0, seed=6, lead_in_s=1.0, quiet=True)
+    target = f"sitl+ardupilot://127.0.0.1:{port}?connect_timeout_s=20&timeout_s=10"
+    peer = ArduPilotSitlPeer(("127.0.0.1", port), frame_rate=100)
+    try:
+        th, first = run_in_background(RunConfig(outputs=[target], duration_s=2.0, **common))
+        assert peer.run(300, timeout=20.0, resend_s=0.2) == 300  # 1 s of lead-in, 2 s of flight
+        th.join(20)
+        assert first.get("status") == "ok", first.get("error")
+        th, second = run_in_background(RunConfig(outputs=[target], duration_s=4.0, **common))
+        assert peer.run(200, timeout=20.0, resend_s=0.2) == 500  # SITL goes on: frames 300..499
+        th.join(20)
+    finally:
+        peer.close()
+    assert second.get("status") == "ok", second.get("error")
+    assert any("resumed at sample 300" in m for m in second["messages"])
+    full = simulate(common["source"], imu_rate_hz=100.0, seed=6, lead_in_s=1.0, duration_s=4.0,
+                    imus=[{"name": "autopilot", "mount": "body", "stream": 1}], gimbal="off",
+                    geometry={"l_gPgT_gP": [0, 0, 0], "l_gTgR_gT": [0, 0, 0]})
+    gyro = np.array([f.values["gyro"] for f in peer.frames])
+    np.testing.assert_array_equal(gyro, full.meas.omega_ibI_bI[:500])
+    ts = np.array([f.values["timestamp"] for f in peer.frames])
+    np.testing.assert_allclose(ts, 0.01 * np.arange(1, 501), atol=2e-9)  # one clock throughout
