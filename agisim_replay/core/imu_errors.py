@@ -243,21 +243,49 @@ def _quantise(inc: Array, lsb: Array, total: Array, level: Array) -> tuple[Array
     """
     if not np.any(lsb):
         return inc, total, level
-    safe = np.where(lsb > 0, lsb, 1.0)
-    S = _running_sum(total, inc)
-    Q = np.where(lsb > 0, np.round(S / safe) * safe, S)
-    out = np.diff(np.vstack([level[None, :], Q]), axis=0)
-    return out, S[-1].copy(), Q[-1].copy()
+    out, total, level = inc.copy(), np.array(total, dtype=float), np.array(level, dtype=float)
+    _quantise_rows(out, np.asarray(lsb, dtype=float), total, level)
+    return out, total, level
 
 
-def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: ErrorCarry) -> tuple[ImuSignals, ErrorCarry]:
-    """Simulated signals from the error-free ones for one chunk (N samples of length ``dt_s``)."""
-    if model.is_error_free:
-        return true, carry  # "none": the emitted signals are the truth, bit for bit
+@kernel
+def _quantise_rows(x, lsb, total, level):  # pragma: no cover - compiled
+    """:func:`_quantise` in place on the rows of x (N, 3), continuing the running sum ``total``
+    and its quantised level ``level`` (3,), which it updates: S_k = S_(k-1) + x_k (one
+    sequential sum), Q_k = rint(S_k / lsb) lsb (S_k on an axis with lsb 0), x_k <- Q_k - Q_(k-1)."""
+    for k in range(x.shape[0]):
+        quantise_row(x, k, lsb, total, level)
+
+
+@kernel
+def quantise_row(x, k, lsb, total, level):  # pragma: no cover - compiled
+    """Row k of :func:`_quantise_rows` (callable from other kernels)."""
+    for i in range(3):
+        S = total[i] + x[k, i]
+        Q = np.rint(S / lsb[i]) * lsb[i] if lsb[i] > 0 else S
+        x[k, i] = Q - level[i]
+        total[i], level[i] = S, Q
+
+
+@dataclass
+class ChunkDraws:
+    """The part of one chunk's errors that does not depend on the signal, drawn up front:
+    per-row biases (N, 3) m/s², rad/s where a random process moves them (else (0, 3): the
+    model's constant ones) and the white noise's unit normals (N, 3) (else (0, 3): none)."""
+
+    bias_a: Array
+    bias_g: Array
+    z_a: Array
+    z_g: Array
+
+
+def draw_chunk(model: ImuErrorModel, carry: ErrorCarry, n: int, dt_s: float) -> tuple[ChunkDraws, ErrorCarry]:
+    """Draw the random processes of the next ``n`` samples (length ``dt_s``) from the carry's
+    streams: Gauss–Markov and random-walk biases, white-noise normals. Returns the draws and
+    the carry advanced past them (the quantiser's part unchanged). Drawing a chunk at once
+    equals drawing it sample by sample (sequential draws and sums)."""
     p = model.params
-    n = true.f_ibI_bI.shape[0]
     st = carry.rngs
-    f, w = true.f_ibI_bI, true.omega_ibI_bI
     none = np.zeros((0, 3))  # "no rows": the kernel's constant bias, or no white noise
     gm_a, gm_g, rw_a, rw_g = carry.gm_a, carry.gm_g, carry.rw_a, carry.rw_g
     on = model.active
@@ -282,18 +310,38 @@ def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: Err
         bias_g += b
     z_a = _draw(st, "accel_white", n) if "accel_white" in on else none
     z_g = _draw(st, "gyro_white", n) if "gyro_white" in on else none
+    return ChunkDraws(bias_a, bias_g, z_a, z_g), replace(carry, gm_a=gm_a, gm_g=gm_g, rw_a=rw_a, rw_g=rw_g)
+
+
+def sensor_arguments(model: ImuErrorModel, draws: ChunkDraws, dt_s: float) -> tuple[Any, ...]:
+    """The arguments of :func:`sensor_row` between the signals (and row index) and the outputs."""
     sd_a, sd_g = white_noise_sd(model, dt_s)
+    return (model.b_a, model.b_g, draws.bias_a, draws.bias_g, *model.sensor_matrices, draws.z_a, draws.z_g,
+            sd_a, sd_g, float(dt_s))
+
+
+def quantiser_lsb(model: ImuErrorModel, dt_s: float) -> tuple[Array, Array]:
+    """The quantisers' steps (3,) on dv (m/s) and dtheta (rad); all zero where none acts."""
+    p, on = model.params, model.active
+    z = np.zeros(3)
+    return (p.accel_lsb_mps2 * dt_s if "accel_quant" in on else z), (p.gyro_lsb_rps * dt_s if "gyro_quant" in on else z)
+
+
+def apply_errors(true: ImuSignals, dt_s: float, model: ImuErrorModel, carry: ErrorCarry) -> tuple[ImuSignals, ErrorCarry]:
+    """Simulated signals from the error-free ones for one chunk (N samples of length ``dt_s``)."""
+    if model.is_error_free:
+        return true, carry  # "none": the emitted signals are the truth, bit for bit
+    n = true.f_ibI_bI.shape[0]
+    draws, carry = draw_chunk(model, carry, n, dt_s)
+    f, w = true.f_ibI_bI, true.omega_ibI_bI
     dv_m, dth_m = np.empty((n, 3)), np.empty((n, 3))
-    _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float), model.b_a, model.b_g,
-                 bias_a, bias_g, *model.sensor_matrices, z_a, z_g, sd_a, sd_g, float(dt_s), dv_m, dth_m)
-    dv, sum_dv, lev_dv = dv_m, carry.sum_dv, carry.level_dv
-    dth, sum_dth, lev_dth = dth_m, carry.sum_dth, carry.level_dth
-    if "accel_quant" in on:
-        dv, sum_dv, lev_dv = _quantise(dv_m, p.accel_lsb_mps2 * dt_s, sum_dv, lev_dv)
-    if "gyro_quant" in on:
-        dth, sum_dth, lev_dth = _quantise(dth_m, p.gyro_lsb_rps * dt_s, sum_dth, lev_dth)
+    _sensor_rows(np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(w, dtype=float),
+                 *sensor_arguments(model, draws, dt_s), dv_m, dth_m)
+    lsb_dv, lsb_dth = quantiser_lsb(model, dt_s)
+    dv, sum_dv, lev_dv = _quantise(dv_m, lsb_dv, carry.sum_dv, carry.level_dv)
+    dth, sum_dth, lev_dth = _quantise(dth_m, lsb_dth, carry.sum_dth, carry.level_dth)
     meas = ImuSignals(dv / dt_s, dth / dt_s, dv, dth)
-    return meas, ErrorCarry(st, gm_a, gm_g, rw_a, rw_g, sum_dv, lev_dv, sum_dth, lev_dth)
+    return meas, replace(carry, sum_dv=sum_dv, level_dv=lev_dv, sum_dth=sum_dth, level_dth=lev_dth)
 
 
 @kernel
@@ -303,21 +351,28 @@ def _sensor_rows(f, w, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a
     dth = clip(b_g + G omega + G_g f + w_g) dt. The biases are b_a, b_g (3,) or, where they
     have rows, bias_a, bias_g (N, 3); white noise w = sd z from unit normals z (N, 3) (zero
     rows: none)."""
+    for k in range(f.shape[0]):
+        sensor_row(f, w, k, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt_s, dv, dth)
+
+
+@kernel
+def sensor_row(f, w, k, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt_s,
+               dv, dth):  # pragma: no cover - compiled
+    """Row k of :func:`_sensor_rows` (callable from other kernels)."""
     rows_a, rows_g = bias_a.shape[0] > 0, bias_g.shape[0] > 0
     white_a, white_g = z_a.shape[0] > 0, z_g.shape[0] > 0
-    for k in range(f.shape[0]):
-        f0, f1, f2 = f[k, 0], f[k, 1], f[k, 2]
-        o0, o1, o2 = w[k, 0], w[k, 1], w[k, 2]
-        for i in range(3):
-            fa = (bias_a[k, i] if rows_a else b_a[i]) + (A[i, 0] * f0 + A[i, 1] * f1 + A[i, 2] * f2)
-            wg = ((bias_g[k, i] if rows_g else b_g[i]) + (G[i, 0] * o0 + G[i, 1] * o1 + G[i, 2] * o2)
-                  + (Gg[i, 0] * f0 + Gg[i, 1] * f1 + Gg[i, 2] * f2))
-            if white_a:
-                fa += z_a[k, i] * sd_a[i]
-            if white_g:
-                wg += z_g[k, i] * sd_g[i]
-            dv[k, i] = min(max(fa, -range_a[i]), range_a[i]) * dt_s
-            dth[k, i] = min(max(wg, -range_g[i]), range_g[i]) * dt_s
+    f0, f1, f2 = f[k, 0], f[k, 1], f[k, 2]
+    o0, o1, o2 = w[k, 0], w[k, 1], w[k, 2]
+    for i in range(3):
+        fa = (bias_a[k, i] if rows_a else b_a[i]) + (A[i, 0] * f0 + A[i, 1] * f1 + A[i, 2] * f2)
+        wg = ((bias_g[k, i] if rows_g else b_g[i]) + (G[i, 0] * o0 + G[i, 1] * o1 + G[i, 2] * o2)
+              + (Gg[i, 0] * f0 + Gg[i, 1] * f1 + Gg[i, 2] * f2))
+        if white_a:
+            fa += z_a[k, i] * sd_a[i]
+        if white_g:
+            wg += z_g[k, i] * sd_g[i]
+        dv[k, i] = min(max(fa, -range_a[i]), range_a[i]) * dt_s
+        dth[k, i] = min(max(wg, -range_g[i]), range_g[i]) * dt_s
 
 
 def white_noise_sd(model: ImuErrorModel, dt_s: float) -> tuple[Array, Array]:

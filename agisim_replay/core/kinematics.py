@@ -37,14 +37,24 @@ def exact_rates(s: PlatformState) -> tuple[Array, Array]:
 
 @kernel
 def _exact_rates_rows(C, r, v, a, w_eb, f, w):  # pragma: no cover - compiled
+    """:func:`exact_rates` into f, w (N, 3) from C_b_e (N, 3, 3), r_e, v_e, a_e, omega_eb_b (N, 3)."""
     for k in range(C.shape[0]):
-        gx, gy, gz = gravity_row(r[k, 0], r[k, 1], r[k, 2])
-        fx = a[k, 0] - gx - 2.0 * OMEGA_IE * v[k, 1]
-        fy = a[k, 1] - gy + 2.0 * OMEGA_IE * v[k, 0]
-        fz = a[k, 2] - gz
-        for m in range(3):
-            w[k, m] = w_eb[k, m] + OMEGA_IE * C[k, 2, m]
-            f[k, m] = C[k, 0, m] * fx + C[k, 1, m] * fy + C[k, 2, m] * fz
+        (f[k, 0], f[k, 1], f[k, 2], w[k, 0], w[k, 1], w[k, 2]) = exact_rates_row(
+            (r[k, 0], r[k, 1], r[k, 2]), (v[k, 0], v[k, 1], v[k, 2]), (a[k, 0], a[k, 1], a[k, 2]), mat9(C, k),
+            (w_eb[k, 0], w_eb[k, 1], w_eb[k, 2]))
+
+
+@kernel
+def exact_rates_row(r, v, a, C, w_eb):  # pragma: no cover - compiled
+    """One row of :func:`exact_rates` (callable from other kernels): (f_ib_b, omega_ib_b) as a 6-tuple from r_e, v_e, a_e,
+    omega_eb_b (3-tuples) and C_b_e (row-major 9-tuple)."""
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = C
+    gx, gy, gz = gravity_row(r[0], r[1], r[2])
+    fx = a[0] - gx - 2.0 * OMEGA_IE * v[1]
+    fy = a[1] - gy + 2.0 * OMEGA_IE * v[0]
+    fz = a[2] - gz
+    return (c00 * fx + c10 * fy + c20 * fz, c01 * fx + c11 * fy + c21 * fz, c02 * fx + c12 * fy + c22 * fz,
+            w_eb[0] + OMEGA_IE * c20, w_eb[1] + OMEGA_IE * c21, w_eb[2] + OMEGA_IE * c22)
 
 
 def interior_node_times(t_end_s: Array, dt_s: float) -> Array:
@@ -61,10 +71,17 @@ def integrate_lobatto(start: Array, interior: Array, end: Array, dt_s: float) ->
 
 @kernel
 def _lobatto_rows(start, interior, end, dt_s, wt, out):  # pragma: no cover - compiled
+    """:func:`integrate_lobatto` into out (N, 3) with the weights wt (:data:`LOB_W`)."""
     for k in range(start.shape[0]):
         for m in range(3):
-            out[k, m] = dt_s * (wt[0] * start[k, m] + wt[1] * interior[k, 0, m] + wt[2] * interior[k, 1, m]
-                                + wt[3] * end[k, m]) / 2.0
+            out[k, m] = lobatto(dt_s, wt, start[k, m], interior[k, 0, m], interior[k, 1, m], end[k, m])
+
+
+@kernel
+def lobatto(dt_s, wt, y0, y1, y2, y3):  # pragma: no cover - compiled
+    """∫ over one interval of length dt_s from the values y0..y3 at its 4 Lobatto nodes, weights
+    wt (:data:`LOB_W`); callable from other kernels."""
+    return dt_s * (wt[0] * y0 + wt[1] * y1 + wt[2] * y2 + wt[3] * y3) / 2.0
 
 
 @kernel
