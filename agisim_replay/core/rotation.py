@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .jit import kernel, mat9
+
 Array = np.ndarray
 
 
@@ -124,11 +126,67 @@ def rotvec_to_dcm(phi: Array) -> Array:
 
 
 def dcm_to_rotvec(C: Array) -> Array:
-    """DCMs (..., 3, 3) -> rotation vectors (..., 3) rad (log map), accurate near 0 and pi."""
-    from scipy.spatial.transform import Rotation
+    """DCMs (..., 3, 3) -> rotation vectors (..., 3) rad (log map), accurate near 0 and pi.
 
+    SciPy's ``Rotation.from_matrix(C).as_rotvec()`` (Shepperd's quaternion, normalised, with
+    w >= 0; the series below 1e-3 rad), computed in one compiled pass with the same operations
+    in the same order. Matrices SciPy would first re-orthogonalise (its Gramian check, by SVD)
+    or reject (determinant <= 0), or NaN, are not decided here: then SciPy itself converts
+    the whole stack.
+    """
     C = np.asarray(C, dtype=float)
-    return Rotation.from_matrix(C.reshape(-1, 3, 3)).as_rotvec().reshape(C.shape[:-2] + (3,))
+    flat = np.ascontiguousarray(C.reshape(-1, 3, 3))
+    out = np.empty((flat.shape[0], 3))
+    if not _rotvec_rows(flat, out):
+        from scipy.spatial.transform import Rotation
+
+        out = Rotation.from_matrix(flat).as_rotvec()
+    return out.reshape(C.shape[:-2] + (3,))
+
+
+@kernel
+def _rotvec_rows(C, out):  # pragma: no cover - compiled
+    """:func:`dcm_to_rotvec` row by row; False (out incomplete) at the first matrix that is not
+    a rotation within half of SciPy's Gramian tolerances (|G - I| <= 1e-12 + 1e-5 |I|) with a
+    determinant near 1, which SciPy would orthogonalise or reject."""
+    for k in range(C.shape[0]):
+        c00, c01, c02, c10, c11, c12, c20, c21, c22 = mat9(C, k)
+        for i in range(3):  # the Gramian C C^T
+            for j in range(3):
+                g = C[k, i, 0] * C[k, j, 0] + C[k, i, 1] * C[k, j, 1] + C[k, i, 2] * C[k, j, 2]
+                if not abs(g - (1.0 if i == j else 0.0)) <= (0.5e-12 + 0.5e-5 if i == j else 0.5e-12):
+                    return False
+        det = c00 * (c11 * c22 - c12 * c21) - c01 * (c10 * c22 - c12 * c20) + c02 * (c10 * c21 - c11 * c20)
+        if not det > 0.5:
+            return False
+        tr = c00 + c11 + c22
+        choice, best = 0, c00  # argmax of (c00, c11, c22, trace), the first of equals
+        if c11 > best:
+            choice, best = 1, c11
+        if c22 > best:
+            choice, best = 2, c22
+        if tr > best:
+            choice = 3
+        if choice == 0:
+            x, y, z, w = 1 - tr + 2 * c00, c10 + c01, c20 + c02, c21 - c12
+        elif choice == 1:
+            y, z, x, w = 1 - tr + 2 * c11, c21 + c12, c01 + c10, c02 - c20
+        elif choice == 2:
+            z, x, y, w = 1 - tr + 2 * c22, c02 + c20, c12 + c21, c10 - c01
+        else:
+            x, y, z, w = c21 - c12, c02 - c20, c10 - c01, 1 + tr
+        norm = np.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+        if w < 0 or (w == 0 and x < 0) or (w == 0 and x == 0 and y < 0) or (w == 0 and x == 0 and y == 0 and z < 0):
+            x, y, z, w = -x, -y, -z, -w  # the canonical cover: 0 <= angle <= pi
+        angle = 2 * np.arctan2(np.sqrt(x * x + y * y + z * z), w)
+        if angle <= 1e-3:
+            angle2 = angle * angle
+            scale = 2 + angle2 / 12 + 7 * angle2 * angle2 / 2880
+        else:
+            scale = angle / np.sin(angle / 2)
+        out[k, 0], out[k, 1], out[k, 2] = scale * x, scale * y, scale * z
+    return True
 
 
 def cross(a: Array, b: Array) -> Array:
