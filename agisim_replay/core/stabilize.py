@@ -33,12 +33,18 @@ zero a factor 5 below ω_n; stable for every k_int >= 0 when ζ > 0.5). Explicit
 ``k_rate``, ``k_int`` (per axis) override them. The discrete loop adds about one sample of delay.
 
 How the loop gets the simulated gyro: the pipeline's closed-loop hook (``closed_loop = True``)
-calls :meth:`StabilizeProfile.step_block`, which evaluates the exact gimbal chain sample by
-sample and calls the run's own :func:`apply_errors` with the shared error carry for each
-sample, so the loop reads exactly the samples that are emitted. That is a per-sample Python
-loop (feedback is sequential): roughly 2–3 k samples/s. The loop state is a carry, so the
-output does not depend on the chunking. ``angles()`` (called by the pipeline at the start of
-each segment) (re)starts the loop there: servo at the commanded angles and rates.
+calls :meth:`StabilizeProfile.step_block` once per chunk. Everything that does not depend on
+the loop is computed there on whole arrays: the platform at every quadrature node, the
+commands, and the error model's random draws for the chunk (:func:`.imu_errors.draw_chunk`,
+from the same streams, so the numbers are those a sample-by-sample draw gives). One compiled
+kernel (:func:`_loop_rows`) then steps sample by sample: the joint motion, the exact chain and
+its Lobatto integral (the chain's and the error model's own row kernels), the run's error model
+on that sample, the controller — so the loop reads exactly the samples that are emitted. The
+loop state is a carry, so the output does not depend on the chunking; it equals the plain
+per-sample loop tests/reference/ref_stabilize.py bit for bit. ``angles()`` (called by the
+pipeline at the start of each segment) (re)starts the loop there: servo at the commanded
+angles and rates. The samples at which each limit acted are counted (:class:`LimitCounts`,
+:meth:`StabilizeProfile.report`) for the run's summary, warnings and metadata.
 
 Backlash is not modelled: it makes the sensor rate jump when the gear engages (an impact),
 which no piecewise-polynomial joint motion represents.
@@ -47,7 +53,7 @@ which no piecewise-polynomial joint motion represents.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -56,11 +62,21 @@ from ..errors import UsageError
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, ImuSignals, PlatformState, PoseTruth
 from . import earth
-from .gimbal import exact_chain
+from .gimbal import CHAIN_BUFFER, chain_block, get_state, put_joint, put_state
 from .gimbal_limits import LimitMonitor
 from .gimbal_profiles import check_options, option_number
-from .imu_errors import ErrorCarry, ImuErrorModel, apply_errors
-from .kinematics import exact_rates, integrate_lobatto, interior_node_times
+from .imu_errors import (
+    ChunkDraws,
+    ErrorCarry,
+    ImuErrorModel,
+    draw_chunk,
+    quantise_row,
+    quantiser_lsb,
+    sensor_arguments,
+    sensor_row,
+)
+from .jit import kernel, mat9, mul9, sincos_into, store9
+from .kinematics import LOB_W, exact_rates_row, interior_node_times, lobatto
 from .pointing import (
     PanCarry,
     PointingSetup,
@@ -145,13 +161,14 @@ class LoopParams:
         return p
 
 
-# ------------------------------------------------------------------ small 3x3 float helpers
-def _mm(A: list[list[float]], B: list[list[float]]) -> list[list[float]]:
-    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)] for i in range(3)]
+# ------------------------------------------------------------------ the loop's row kernels
+# Rotations are row-major 9-tuples (core.jit); scalar sin/cos/atan2/sqrt are libm's (as the
+# per-sample reference loop tests/reference/ref_stabilize.py computes them with Python's math).
 
 
-def _exp(x: float, y: float, z: float) -> list[list[float]]:
-    """Rodrigues: Exp([x, y, z]×) as nested lists."""
+@kernel
+def _exp9(x, y, z):  # pragma: no cover - compiled
+    """Rodrigues: Exp([x, y, z]×) (rad) as a row-major 9-tuple."""
     a2 = x * x + y * y + z * z
     if a2 < 1e-8:
         s1 = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
@@ -160,39 +177,51 @@ def _exp(x: float, y: float, z: float) -> list[list[float]]:
         a = math.sqrt(a2)
         s1 = math.sin(a) / a
         s2 = (1.0 - math.cos(a)) / a2
-    return [
-        [1.0 - s2 * (y * y + z * z), -s1 * z + s2 * x * y, s1 * y + s2 * x * z],
-        [s1 * z + s2 * x * y, 1.0 - s2 * (x * x + z * z), -s1 * x + s2 * y * z],
-        [-s1 * y + s2 * x * z, s1 * x + s2 * y * z, 1.0 - s2 * (x * x + y * y)],
-    ]
+    return (1.0 - s2 * (y * y + z * z), -s1 * z + s2 * x * y, s1 * y + s2 * x * z,
+            s1 * z + s2 * x * y, 1.0 - s2 * (x * x + z * z), -s1 * x + s2 * y * z,
+            -s1 * y + s2 * x * z, s1 * x + s2 * y * z, 1.0 - s2 * (x * x + y * y))
 
 
-def _log(E: list[list[float]]) -> tuple[float, float, float]:
-    """Rotation vector of a rotation matrix (angle < pi)."""
-    vx, vy, vz = E[2][1] - E[1][2], E[0][2] - E[2][0], E[1][0] - E[0][1]
-    c = max(-1.0, min(1.0, 0.5 * (E[0][0] + E[1][1] + E[2][2] - 1.0)))
+@kernel
+def _log9(E):  # pragma: no cover - compiled
+    """Rotation vector (rad) of a rotation matrix (row-major 9-tuple, angle < pi)."""
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = E
+    vx, vy, vz = e21 - e12, e02 - e20, e10 - e01
+    c = _max(-1.0, _min(1.0, 0.5 * (e00 + e11 + e22 - 1.0)))
     s = 0.5 * math.sqrt(vx * vx + vy * vy + vz * vz)
     ang = math.atan2(s, c)
     k = 0.5 + ang * ang / 12.0 if ang < 1e-6 else 0.5 * ang / s
     return k * vx, k * vy, k * vz
 
 
-def _jinv(th: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
-    """Joint rates (pan, tilt, roll) that give the rate b (resolved in g_R) at joint angles th.
+@kernel
+def _jinv(st, ct, sr, cr, b0, b1, b2):  # pragma: no cover - compiled
+    """Joint rates (pan, tilt, roll) that give the rate b (resolved in g_R) at the tilt and roll
+    with sines and cosines st, ct, sr, cr.
 
     Joint axes in g_R: pan [-st, ct sr, ct cr], tilt [0, cr, -sr], roll [1, 0, 0]; singular at
     tilt = ±90° (cos tilt clamped to ±1e-3 there).
     """
-    st, ct = math.sin(th[1]), math.cos(th[1])
-    sr, cr = math.sin(th[2]), math.cos(th[2])
     if abs(ct) < 1e-3:
         ct = math.copysign(1e-3, ct)
-    pd = (sr * b[1] + cr * b[2]) / ct
-    return pd, cr * b[1] - sr * b[2], b[0] + st * pd
+    pd = (sr * b1 + cr * b2) / ct
+    return pd, cr * b1 - sr * b2, b0 + st * pd
+
+
+@kernel
+def _min(a, b):  # pragma: no cover - compiled
+    """Python's min(a, b) (the first unless the second is smaller)."""
+    return b if b < a else a
+
+
+@kernel
+def _max(a, b):  # pragma: no cover - compiled
+    """Python's max(a, b) (the first unless the second is larger)."""
+    return b if b > a else a
 
 
 def joint_rates_for(theta: Array, w_gR: Array) -> Array:
-    """Vectorised :func:`_jinv`: theta (N, 3) rad, w_gR (N, 3) rad/s -> joint rates (N, 3)."""
+    """Joint rates (:func:`_jinv`) for whole arrays: theta (N, 3) rad, w_gR (N, 3) rad/s -> joint rates (N, 3)."""
     st, ct = np.sin(theta[:, 1]), np.cos(theta[:, 1])
     sr, cr = np.sin(theta[:, 2]), np.cos(theta[:, 2])
     ct = np.where(np.abs(ct) < 1e-3, np.copysign(1e-3, ct), ct)
@@ -236,7 +265,7 @@ class Command:
     C_cmd_n: Array  # (n, 3, 3) commanded C_bI_n
     w_ff_bI: Array  # (n, 3) rad/s commanded inertial rate of b_I
     w_in_n: Array  # (n, 3) rad/s navigation-frame rate
-    theta_dot: Array  # (n, 3) rad/s commanded joint rates (before the step)
+    theta_dot: Array | None  # (n, 3) rad/s commanded joint rates (before the step), if computed
 
 
 @dataclass
@@ -244,12 +273,12 @@ class LoopState:
     """The carry of the loop across samples and chunks."""
 
     t_prev: float
-    th: list[float]
-    v: list[float]
-    a: list[float]
-    a_lag: list[float]
-    integ: list[float]
-    C_hat: list[list[float]]
+    th: Array  # (3,) rad joint angles
+    v: Array  # (3,) rad/s joint rates
+    a: Array  # (3,) rad/s² joint accelerations held over the next interval
+    a_lag: Array  # (3,) rad/s² torque-lag state
+    integ: Array  # (3,) rad/s² rate-loop integrators
+    C_hat: Array  # (3, 3) attitude estimate C_bI_n
     pan_carry: PanCarry = field(default_factory=PanCarry)
     cmd_pan: float = 0.0
 
@@ -280,6 +309,7 @@ class StabilizeProfile(GimbalProfile):
             self.C_hold = euler_to_dcm(np.radians(rpy))
         self.state: LoopState | None = None
         self.stream_t0 = 0.0
+        self.limits = LimitCounts()
         p = self.params
         self.limit_monitor = LimitMonitor(p.angle_min, p.angle_max, p.rate_max)
 
@@ -296,11 +326,15 @@ class StabilizeProfile(GimbalProfile):
             self.target = PointingSetup(t.target_e, t.sensor_axis_bI, t.roll_mode, geometry)
 
     # ------------------------------------------------------------------ commands
-    def _command(self, st: PlatformState, pan_carry: PanCarry, cmd_pan: float) -> tuple[Command, PanCarry, float]:
-        """Commanded angles/attitude/rates at the states ``st`` (time-ordered)."""
+    def _command(self, st: PlatformState, pan_carry: PanCarry, cmd_pan: float,
+                 rates: bool = True) -> tuple[Command, PanCarry, float]:
+        """Commanded angles/attitude/rates at the states ``st`` (time-ordered); ``rates``: also
+        the commanded joint rates in NED-hold mode (only the loop's start needs them)."""
         C_bc_n, w_in_n = nav_rate_n(st)
         w_ibc_bc = st.omega_eb_b + earth.OMEGA_IE * st.C_b_e[:, 2, :]
         M = self.geometry.C_bI_gR
+        R: Array | None = None  # C_gR_bc of the unstepped command, where computed
+        theta_dot: Array | None = None
         if self.target is not None:
             ang, pan_carry = solve_continuous(st, self.target, pan_carry)
             theta, theta_dot = ang.theta_rad, ang.theta_dot
@@ -314,14 +348,17 @@ class StabilizeProfile(GimbalProfile):
             rpy = dcm_to_euler(Mt)
             theta = np.stack([rpy[:, 2], rpy[:, 1], rpy[:, 0]], -1)
             theta[:, 0] = _unwrap_pan(theta[:, 0], cmd_pan)
-            w_ff = mtv(np.broadcast_to(self.C_hold, (len(st), 3, 3)), w_in_n)  # b_I fixed in n: rate of n
-            R = C_gR_bc(theta)
-            w_gR = mtv(R, w_ibc_bc)
-            theta_dot = joint_rates_for(theta, w_ff @ M.T - w_gR)
+            if rates:
+                w_ff = mtv(np.broadcast_to(self.C_hold, (len(st), 3, 3)), w_in_n)  # b_I fixed in n: rate of n
+                R = C_gR_bc(theta)
+                w_gR = mtv(R, w_ibc_bc)
+                theta_dot = joint_rates_for(theta, w_ff @ M.T - w_gR)
         cmd_pan = float(theta[-1, 0])
         on = (st.t_s - self.stream_t0 >= self.params.step_at_s - 1e-9)[:, None] & np.any(self.params.step != 0.0)
         theta_c = theta + np.where(on, self.params.step, 0.0)
-        C_cmd = C_bc_n @ C_gR_bc(theta_c) @ M
+        # theta + 0.0 is theta itself unless an angle is -0.0 (then its sines' zeros change sign)
+        same = R is not None and not on.any() and not np.any(np.signbit(theta) & (theta == 0.0))
+        C_cmd = C_bc_n @ (R if same else C_gR_bc(theta_c)) @ M
         if self.target is None:
             w_ff = mtv(C_cmd, w_in_n)  # the (stepped) commanded attitude is fixed in n
         return Command(theta_c, C_cmd, w_ff, w_in_n, theta_dot), pan_carry, cmd_pan
@@ -341,13 +378,12 @@ class StabilizeProfile(GimbalProfile):
             self.C_hold = C_bc_n[0] @ self.geometry.C_bI_gR
         prev = self.state
         cmd, pc, cp = self._command(st0, prev.pan_carry if prev else PanCarry(), prev.cmd_pan if prev else 0.0)
-        th = cmd.theta[0].tolist()
-        v = cmd.theta_dot[0].tolist()
+        assert cmd.theta_dot is not None
+        th, v = cmd.theta[0].copy(), cmd.theta_dot[0].copy()
         C_true = (earth.state_ned_pose(st0)[4] @ C_gR_bc(cmd.theta) @ self.geometry.C_bI_gR)[0]
-        self.state = LoopState(float(platform.t_s[0]), th, v, [0.0] * 3, [0.0] * 3,
-                               # the integrator (if any) starts balancing the viscous friction
-                               [float(self.params.viscous[j]) * v[j] if self.params.k_int[j] > 0 else 0.0
-                                for j in range(3)], C_true.tolist(), pc, cp)
+        # the integrator (if any) starts balancing the viscous friction
+        integ = np.where(self.params.k_int > 0, self.params.viscous * v, 0.0)
+        self.state = LoopState(float(platform.t_s[0]), th, v, np.zeros(3), np.zeros(3), integ, C_true.copy(), pc, cp)
         n = len(t_rel)
         z = np.zeros((n, 3))
         return GimbalAngles(np.broadcast_to(cmd.theta[0], (n, 3)).copy(), np.broadcast_to(cmd.theta_dot[0], (n, 3)).copy(), z)
@@ -356,8 +392,10 @@ class StabilizeProfile(GimbalProfile):
     def step_block(
         self, piece: Trajectory, t_end: Array, stream_t0: float, dt: float, model: ImuErrorModel, err_carry: ErrorCarry
     ) -> tuple[ImuSignals, PoseTruth, PoseTruth, Array, ImuSignals, ErrorCarry, dict[str, Array]]:
-        """Run the loop over the intervals ending at ``t_end`` (n,) s (absolute), one sample at a time.
+        """Run the loop over the intervals ending at ``t_end`` (n,) s (absolute), in one compiled pass.
 
+        The platform states at every node, the commands and the error model's random draws of
+        the chunk are computed up front (whole arrays); the kernel then steps sample by sample.
         Returns (true signals, IMU truth, platform truth, joint angles (n, 3), measured signals,
         error carry, extras) — what the pipeline puts into the chunk.
         """
@@ -370,124 +408,59 @@ class StabilizeProfile(GimbalProfile):
         nodes[:, 0] = t_start
         nodes[:, 1:3] = interior_node_times(t_end, dt)
         nodes[:, 3] = t_end
-        st_all = piece.state(nodes.ravel())
-        st_end = st_all.take(slice(3, None, 4))
-        cmd, s.pan_carry, s.cmd_pan = self._command(st_end, s.pan_carry, s.cmd_pan)
+        # each interval's start node is the previous one's end: 3n + 1 distinct instants
+        st_all = piece.state(np.concatenate([[s.t_prev], nodes[:, 1:].ravel()]))
+        st_end = st_all.take(slice(3, None, 3))
+        cmd, s.pan_carry, s.cmd_pan = self._command(st_end, s.pan_carry, s.cmd_pan, rates=False)
         p = self.params
         geo = self.geometry
-        M = geo.C_bI_gR
-        Ml = M.tolist()
-        k_att, k_rate, k_int = p.k_att.tolist(), p.k_rate.tolist(), p.k_int.tolist()
-        beta = [1.0 - math.exp(-TWO_PI * b * dt) if math.isfinite(b) else 1.0 for b in p.servo_bw_hz.tolist()]
-        amax, vmax = p.accel_max.tolist(), p.rate_max.tolist()
-        cv, cc = p.viscous.tolist(), p.coulomb.tolist()
-        lo, hi = p.angle_min.tolist(), p.angle_max.tolist()
-        C_cmd_l = cmd.C_cmd_n.tolist()
-        wff_l = cmd.w_ff_bI.tolist()
-        win_l = (-cmd.w_in_n * dt).tolist()
-        tau = (nodes - t_start[:, None]).tolist()
-        f_rows = np.empty((n, 3))
-        w_rows = np.empty((n, 3))
-        fm_rows = np.empty((n, 3))
-        wm_rows = np.empty((n, 3))
-        dv_rows = np.empty((n, 3))
-        dth_rows = np.empty((n, 3))
-        dvm_rows = np.empty((n, 3))
-        dthm_rows = np.empty((n, 3))
-        ang = np.empty((n, 3))
-        rate = np.empty((n, 3))
-        r_e, v_e, C_e = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3, 3))
-        th, v, a = s.th, s.v, s.a
-        C_hat, integ, a_lag = s.C_hat, s.integ, s.a_lag
-        for k in range(n):
-            # joint motion over the interval: constant acceleration a (decided at the last sample)
-            tk = np.asarray(tau[k])[:, None]
-            th4 = np.asarray(th) + np.asarray(v) * tk + 0.5 * np.asarray(a) * tk * tk
-            v4 = np.asarray(v) + np.asarray(a) * tk
-            a4 = np.broadcast_to(np.asarray(a), (4, 3))
-            imu = exact_chain(st_all.take(slice(4 * k, 4 * k + 4)), GimbalAngles(th4, v4, a4), geo)
-            f, w = exact_rates(imu)
-            dv = integrate_lobatto(f[0:1], f[None, 1:3], f[3:4], dt)
-            dth = integrate_lobatto(w[0:1], w[None, 1:3], w[3:4], dt)
-            meas, err_carry = apply_errors(ImuSignals(dv / dt, dth / dt, dv, dth), dt, model, err_carry)
-            f_rows[k], w_rows[k], dv_rows[k], dth_rows[k] = dv[0] / dt, dth[0] / dt, dv[0], dth[0]
-            fm_rows[k], wm_rows[k] = meas.f_ibI_bI[0], meas.omega_ibI_bI[0]
-            dvm_rows[k], dthm_rows[k] = meas.dv_ibI_bI[0], meas.dtheta_ibI_bI[0]
-            r_e[k], v_e[k], C_e[k] = imu.r_e[3], imu.v_e[3], imu.C_b_e[3]
-            th = th4[3].tolist()
-            v = v4[3].tolist()
-            ang[k], rate[k] = th4[3], v4[3]
-            # ---- controller (plain floats): estimate, attitude error, PI rate loop
-            gx, gy, gz = meas.dtheta_ibI_bI[0].tolist()
-            wn = win_l[k]
-            C_hat = _mm(_mm(_exp(wn[0], wn[1], wn[2]), C_hat), _exp(gx, gy, gz))
-            Cc = C_cmd_l[k]
-            E = [[C_hat[0][i] * Cc[0][j] + C_hat[1][i] * Cc[1][j] + C_hat[2][i] * Cc[2][j] for j in range(3)]
-                 for i in range(3)]
-            phi = _log(E)
-            wm = meas.omega_ibI_bI[0].tolist()
-            wf = wff_l[k]
-            de = (wf[0] - wm[0], wf[1] - wm[1], wf[2] - wm[2])
-            # b_I -> g_R: x_gR = M x_bI
-            de_g = tuple(Ml[i][0] * de[0] + Ml[i][1] * de[1] + Ml[i][2] * de[2] for i in range(3))
-            ph_g = tuple(Ml[i][0] * phi[0] + Ml[i][1] * phi[1] + Ml[i][2] * phi[2] for i in range(3))
-            thc = (th[0], th[1], th[2])
-            ej_rate = _jinv(thc, de_g)  # type: ignore[arg-type]
-            ej_att = _jinv(thc, ph_g)  # type: ignore[arg-type]
-            a_new = [0.0, 0.0, 0.0]
-            for j in range(3):
-                e = k_att[j] * ej_att[j] + ej_rate[j]
-                ij = integ[j] + k_int[j] * e * dt
-                if ij > amax[j]:
-                    ij = amax[j]
-                elif ij < -amax[j]:
-                    ij = -amax[j]
-                integ[j] = ij
-                a_cmd = k_rate[j] * e + ij
-                a_lag[j] += beta[j] * (a_cmd - a_lag[j])
-                drive = min(max(a_lag[j], -amax[j]), amax[j])
-                vj = v[j]
-                acc = drive - cv[j] * vj
-                if cc[j] > 0.0:
-                    if abs(vj) < STICK_RPS and abs(acc) <= cc[j]:
-                        acc = -vj / dt  # stiction holds (the joint comes to rest)
-                    else:
-                        moving_up = vj >= STICK_RPS or (abs(vj) < STICK_RPS and acc > 0.0)
-                        acc2 = acc - (cc[j] if moving_up else -cc[j])
-                        if abs(vj) >= STICK_RPS and (vj + acc2 * dt) * vj < 0.0 and abs(acc) <= cc[j]:
-                            acc2 = -vj / dt  # friction brings the joint to rest within the interval
-                        acc = acc2
-                # rate and soft angle limits on the rate at the end of the next interval
-                v_hi, v_lo = vmax[j], -vmax[j]
-                if math.isfinite(hi[j]):
-                    room = max(hi[j] - th[j], 0.0)
-                    v_hi = min(v_hi, 2.0 * room / dt - vj)
-                    if math.isfinite(amax[j]):
-                        v_hi = min(v_hi, math.sqrt(2.0 * amax[j] * room))
-                if math.isfinite(lo[j]):
-                    room = max(th[j] - lo[j], 0.0)
-                    v_lo = max(v_lo, -2.0 * room / dt - vj)
-                    if math.isfinite(amax[j]):
-                        v_lo = max(v_lo, -math.sqrt(2.0 * amax[j] * room))
-                v_hi = max(v_hi, v_lo)
-                v_end = vj + acc * dt
-                if v_end > v_hi:
-                    acc = (v_hi - vj) / dt
-                elif v_end < v_lo:
-                    acc = (v_lo - vj) / dt
-                a_new[j] = acc
-            a = a_new
-        s.th, s.v, s.a, s.C_hat, s.integ, s.a_lag = th, v, a, C_hat, integ, a_lag
+        beta = np.array([1.0 - math.exp(-TWO_PI * b * dt) if math.isfinite(b) else 1.0 for b in p.servo_bw_hz.tolist()])
+        error_free = model.is_error_free
+        if error_free:
+            none = np.zeros((0, 3))
+            draws = ChunkDraws(none, none, none, none)
+        else:
+            draws, err_carry = draw_chunk(model, err_carry, n, dt)
+        lsb_dv, lsb_dth = quantiser_lsb(model, dt)
+        quant = np.array([err_carry.sum_dv, err_carry.level_dv, err_carry.sum_dth, err_carry.level_dth], dtype=float)
+        out = {k: np.empty((n, 3)) for k in ("f", "w", "dv", "dth", "fm", "wm", "dvm", "dthm", "ang", "rate", "r_e", "v_e")}
+        C_e = np.empty((n, 3, 3))
+        flags = np.zeros((n, 3), dtype=np.int8)
+        state = np.concatenate([s.th, s.v, s.a, s.a_lag, s.integ, s.C_hat.ravel()])
+        _loop_rows(
+            *(np.ascontiguousarray(x, dtype=float) for x in (st_all.r_e, st_all.v_e, st_all.a_e, st_all.C_b_e,
+                                                              st_all.omega_eb_b, st_all.alpha_eb_b)),
+            nodes - t_start[:, None], geo.levers, geo.C_bI_gR, geo.has_mounting,
+            np.ascontiguousarray(cmd.C_cmd_n), np.ascontiguousarray(cmd.w_ff_bI), -cmd.w_in_n * dt,
+            p.k_att, p.k_rate, p.k_int, beta, p.accel_max, p.rate_max, p.viscous, p.coulomb, p.angle_min, p.angle_max,
+            float(dt), error_free, *sensor_arguments(model, draws, dt)[:-1], lsb_dv, lsb_dth, quant, state,
+            out["f"], out["w"], out["dv"], out["dth"], out["fm"], out["wm"], out["dvm"], out["dthm"], out["ang"],
+            out["rate"], out["r_e"], out["v_e"], C_e, flags)
+        s.th, s.v, s.a, s.a_lag, s.integ = (state[3 * i:3 * i + 3].copy() for i in range(5))
+        s.C_hat = state[15:].reshape(3, 3).copy()
         s.t_prev = float(t_end[-1])
-        true = ImuSignals(f_rows, w_rows, dv_rows, dth_rows)
-        meas_all = ImuSignals(fm_rows, wm_rows, dvm_rows, dthm_rows)
-        imu_pose = earth.pose_truth(*earth.ned_pose(r_e, v_e, C_e))
+        if not error_free:
+            err_carry = replace(err_carry, sum_dv=quant[0].copy(), level_dv=quant[1].copy(), sum_dth=quant[2].copy(),
+                                level_dth=quant[3].copy())
+        self.limits.add(flags)
+        true = ImuSignals(out["f"], out["w"], out["dv"], out["dth"])
+        meas_all = ImuSignals(out["fm"], out["wm"], out["dvm"], out["dthm"])
+        imu_pose = earth.pose_truth(*earth.ned_pose(out["r_e"], out["v_e"], C_e))
         plat_pose = earth.state_pose_truth(st_end)
         # true b_I attitude w.r.t. the platform's NED (the frame the command is resolved in)
         C_true = transpose(earth.C_n_e(plat_pose.lat_rad, plat_pose.lon_rad)) @ C_e
-        extra = self._extras(imu_pose, C_true, cmd, ang, rate)
-        self.limit_monitor.add(t_end - stream_t0, dt, ang, rate, cmd.theta, extra["pointing_error_rad"])
-        return true, imu_pose, plat_pose, ang, meas_all, err_carry, extra
+        extra = self._extras(imu_pose, C_true, cmd, out["ang"], out["rate"])
+        self.limit_monitor.add(t_end - stream_t0, dt, out["ang"], out["rate"], cmd.theta, extra["pointing_error_rad"])
+        return true, imu_pose, plat_pose, out["ang"], meas_all, err_carry, extra
+
+    def report(self) -> dict[str, Any]:
+        """What the loop met so far: samples at each limit per joint axis (:class:`LimitCounts`)."""
+        return {"profile": "stabilize", **self.limits.report()}
+
+    def report_messages(self) -> tuple[list[str], list[str]]:
+        """(summary lines, warnings) of the run so far: the limit counts, and one warning per
+        joint axis and limit that acted (a gimbal riding a travel or rate limit, a saturated loop)."""
+        return self.limits.messages()
 
     def _extras(self, imu: PoseTruth, C_true: Array, cmd: Command, ang: Array, rate: Array) -> dict[str, Array]:
         C_err = transpose(C_true) @ cmd.C_cmd_n  # commanded b_I -> true b_I
@@ -509,3 +482,195 @@ def _joint_rate_vec(theta: Array, theta_dot: Array) -> Array:
     pd, td, rd = theta_dot[:, 0], theta_dot[:, 1], theta_dot[:, 2]
     return np.stack([-st * pd + rd, ct * sr * pd + cr * td, ct * cr * pd - sr * td], -1)
 
+
+
+#: limit flags of :func:`_loop_rows` per sample and joint axis (bits), in report order
+LIMITS = ("rate_limit", "travel_limit", "torque_limit", "integrator_limit")
+RATE_LIMIT, TRAVEL_LIMIT, TORQUE_LIMIT, INTEGRATOR_LIMIT = 1, 2, 4, 8
+
+
+@dataclass
+class LimitCounts:
+    """Samples at which each limit acted, per joint axis (pan, tilt, roll), over a run.
+
+    A sample counts at a limit when the acceleration the loop decided at it (held over the next
+    interval) was cut: ``rate_limit`` by ``rate_max_rps``, ``travel_limit`` by the braking bound
+    of the travel stops (``angle_min_deg``/``angle_max_deg``), ``torque_limit`` when the lagged
+    torque command exceeded ``accel_max_rps2``; ``integrator_limit`` when the rate loop's
+    integrator sat at its clamp (±accel_max). The last two are the loop saturating.
+    """
+
+    samples: int = 0
+    counts: Array = field(default_factory=lambda: np.zeros((len(LIMITS), 3), dtype=np.int64))
+
+    def add(self, flags: Array) -> None:
+        """Count a chunk's flags (n, 3) (bits RATE_LIMIT, TRAVEL_LIMIT, TORQUE_LIMIT, INTEGRATOR_LIMIT)."""
+        self.samples += int(flags.shape[0])
+        for i in range(len(LIMITS)):
+            self.counts[i] += np.count_nonzero(flags & (1 << i), axis=0)
+
+    def report(self) -> dict[str, Any]:
+        """{"samples": N, "rate_limit": [pan, tilt, roll], ...}: plain ints (JSON-able)."""
+        return {"samples": self.samples, **{name: self.counts[i].tolist() for i, name in enumerate(LIMITS)}}
+
+    def messages(self) -> tuple[list[str], list[str]]:
+        """(the summary line, the warnings) of :meth:`report`."""
+        n = max(self.samples, 1)
+        line = (f"gimbal stabilize: samples at a limit (pan/tilt/roll of {self.samples}): "
+                + ", ".join(f"{name.split('_')[0]} {'/'.join(str(int(c)) for c in self.counts[i])}"
+                            for i, name in enumerate(LIMITS)))
+        warnings = []
+        for i, name in enumerate(LIMITS):
+            axes = [(axis, int(c)) for axis, c in zip(("pan", "tilt", "roll"), self.counts[i], strict=True) if c]
+            if not axes:
+                continue
+            what = "the stabilise loop saturated at its" if i >= 2 else "the gimbal rode its"
+            warnings.append(f"{what} {name.replace('_', ' ')}: " + ", ".join(
+                f"{axis} at {c} of {self.samples} samples ({100.0 * c / n:.3g} %)" for axis, c in axes))
+        return [line], warnings
+
+
+@kernel
+def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_dt,
+               k_att, k_rate, k_int, beta, amax, vmax, cv, cc, lo, hi, dt, error_free,
+               b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, lsb_dv, lsb_dth, quant,
+               state, f, w, dv, dth, fm, wm, dvm, dthm, ang, rate, r_e, v_e, C_e, flags):  # pragma: no cover - compiled
+    """The stabilise loop over the n samples of a chunk (the module docstring's loop, in order).
+
+    Inputs: the platform's ECEF states at the 4 Lobatto nodes of every interval (3n + 1 rows:
+    interval k's are rows 3k to 3k + 3, its start shared with the previous end) and the nodes'
+    offsets from the interval start ``tau`` (n, 4) s; the gimbal geometry; the command (C_cmd (n, 3, 3), w_ff (n, 3) rad/s, win_dt = -ω_in_n dt (n, 3) rad); the loop and
+    servo parameters (3,) each; the error model (:func:`~.imu_errors.sensor_arguments` and the
+    draws of the chunk, the quantiser steps and ``quant`` (4, 3): running sums and levels of
+    dv and dtheta, updated). ``state`` (24,): θ, θ̇, θ̈, torque lag, integrators, Ĉ (row-major),
+    updated. Per sample: the joint motion (constant acceleration) at the nodes, the exact chain
+    and rates there (:mod:`.gimbal`, :mod:`.kinematics`), the Lobatto integral, the run's error
+    model on that sample (:func:`~.imu_errors.sensor_row`, :func:`~.imu_errors.quantise_row`),
+    then the controller on the emitted gyro. Outputs (n, 3): true and measured f, ω, dv, dθ,
+    the joint angles and rates at the interval ends, the IMU's ECEF r, v, C at the ends, and
+    the limit flags (bits of :data:`LIMITS`)."""
+    n = tau.shape[0]
+    th4, c4, s4, v4 = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
+    fn, wnod = np.empty((4, 3)), np.empty((4, 3))
+    X = np.empty(CHAIN_BUFFER)
+    th, v, a = state[0:3], state[3:6], state[6:9]
+    a_lag, integ = state[9:12], state[12:15]
+    Ch = (state[15], state[16], state[17], state[18], state[19], state[20], state[21], state[22], state[23])
+    q_sum_dv, q_lev_dv, q_sum_dth, q_lev_dth = quant[0], quant[1], quant[2], quant[3]
+    quant_dv = lsb_dv[0] > 0 or lsb_dv[1] > 0 or lsb_dv[2] > 0
+    quant_dth = lsb_dth[0] > 0 or lsb_dth[1] > 0 or lsb_dth[2] > 0
+    for k in range(n):
+        # joint motion over the interval: constant acceleration a (decided at the last sample)
+        for i in range(4):
+            t = tau[k, i]
+            for j in range(3):
+                th4[3 * i + j] = th[j] + v[j] * t + 0.5 * a[j] * t * t
+                v4[3 * i + j] = v[j] + a[j] * t
+        sincos_into(th4, s4, c4)
+        for i in range(4):  # the exact chain at the 4 nodes, in a work buffer (core.jit)
+            q = 3 * k + i  # the instants of interval k: rows 3k (its start) to 3k + 3 (its end)
+            put_state(X, i, (r1[q, 0], r1[q, 1], r1[q, 2], v1[q, 0], v1[q, 1], v1[q, 2], a1[q, 0], a1[q, 1],
+                             a1[q, 2], *mat9(C1, q), w1[q, 0], w1[q, 1], w1[q, 2], al1[q, 0], al1[q, 1], al1[q, 2]))
+            for j in range(3):
+                put_joint(X, j, i, (c4[3 * i + j], s4[3 * i + j], v4[3 * i + j], a[j]))
+        chain_block(X, 4, levers, M, mount)
+        for i in range(4):  # the instantaneous rates at the nodes
+            st = get_state(X, i)
+            (fn[i, 0], fn[i, 1], fn[i, 2], wnod[i, 0], wnod[i, 1], wnod[i, 2]) = exact_rates_row(
+                (st[0], st[1], st[2]), (st[3], st[4], st[5]), (st[6], st[7], st[8]),
+                (st[9], st[10], st[11], st[12], st[13], st[14], st[15], st[16], st[17]), (st[18], st[19], st[20]))
+            if i == 3:
+                r_e[k, 0], r_e[k, 1], r_e[k, 2], v_e[k, 0], v_e[k, 1], v_e[k, 2] = st[0], st[1], st[2], st[3], st[4], st[5]
+                store9(C_e, k, (st[9], st[10], st[11], st[12], st[13], st[14], st[15], st[16], st[17]))
+        for j in range(3):
+            dv[k, j] = lobatto(dt, LOB_W, fn[0, j], fn[1, j], fn[2, j], fn[3, j])
+            dth[k, j] = lobatto(dt, LOB_W, wnod[0, j], wnod[1, j], wnod[2, j], wnod[3, j])
+            f[k, j], w[k, j] = dv[k, j] / dt, dth[k, j] / dt
+        # ---- the run's error model on this sample: what the pipeline emits
+        if error_free:
+            for j in range(3):
+                fm[k, j], wm[k, j], dvm[k, j], dthm[k, j] = f[k, j], w[k, j], dv[k, j], dth[k, j]
+        else:
+            sensor_row(f, w, k, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt,
+                       dvm, dthm)
+            if quant_dv:
+                quantise_row(dvm, k, lsb_dv, q_sum_dv, q_lev_dv)
+            if quant_dth:
+                quantise_row(dthm, k, lsb_dth, q_sum_dth, q_lev_dth)
+            for j in range(3):
+                fm[k, j], wm[k, j] = dvm[k, j] / dt, dthm[k, j] / dt
+        for j in range(3):
+            th[j], v[j] = th4[9 + j], v4[9 + j]
+            ang[k, j], rate[k, j] = th[j], v[j]
+        # ---- controller: estimate, attitude error, PI rate loop
+        Ch = mul9(mul9(_exp9(win_dt[k, 0], win_dt[k, 1], win_dt[k, 2]), Ch), _exp9(dthm[k, 0], dthm[k, 1], dthm[k, 2]))
+        h00, h01, h02, h10, h11, h12, h20, h21, h22 = Ch
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = mat9(C_cmd, k)
+        phi0, phi1, phi2 = _log9((  # Ĉᵀ C_cmd
+            h00 * m00 + h10 * m10 + h20 * m20, h00 * m01 + h10 * m11 + h20 * m21, h00 * m02 + h10 * m12 + h20 * m22,
+            h01 * m00 + h11 * m10 + h21 * m20, h01 * m01 + h11 * m11 + h21 * m21, h01 * m02 + h11 * m12 + h21 * m22,
+            h02 * m00 + h12 * m10 + h22 * m20, h02 * m01 + h12 * m11 + h22 * m21, h02 * m02 + h12 * m12 + h22 * m22))
+        d0, d1, d2 = w_ff[k, 0] - wm[k, 0], w_ff[k, 1] - wm[k, 1], w_ff[k, 2] - wm[k, 2]
+        # b_I -> g_R: x_gR = M x_bI
+        s_t, c_t, s_r, c_r = math.sin(th[1]), math.cos(th[1]), math.sin(th[2]), math.cos(th[2])
+        e_rate = _jinv(s_t, c_t, s_r, c_r, M[0, 0] * d0 + M[0, 1] * d1 + M[0, 2] * d2,
+                       M[1, 0] * d0 + M[1, 1] * d1 + M[1, 2] * d2, M[2, 0] * d0 + M[2, 1] * d1 + M[2, 2] * d2)
+        e_att = _jinv(s_t, c_t, s_r, c_r, M[0, 0] * phi0 + M[0, 1] * phi1 + M[0, 2] * phi2,
+                      M[1, 0] * phi0 + M[1, 1] * phi1 + M[1, 2] * phi2, M[2, 0] * phi0 + M[2, 1] * phi1 + M[2, 2] * phi2)
+        for j in range(3):
+            flag = 0
+            e = k_att[j] * e_att[j] + e_rate[j]
+            ij = integ[j] + k_int[j] * e * dt
+            if ij > amax[j]:
+                ij, flag = amax[j], INTEGRATOR_LIMIT
+            elif ij < -amax[j]:
+                ij, flag = -amax[j], INTEGRATOR_LIMIT
+            integ[j] = ij
+            a_cmd = k_rate[j] * e + ij
+            a_lag[j] += beta[j] * (a_cmd - a_lag[j])
+            if a_lag[j] > amax[j] or a_lag[j] < -amax[j]:
+                flag |= TORQUE_LIMIT
+            drive = _min(_max(a_lag[j], -amax[j]), amax[j])
+            vj = v[j]
+            acc = drive - cv[j] * vj
+            if cc[j] > 0.0:
+                if abs(vj) < STICK_RPS and abs(acc) <= cc[j]:
+                    acc = -vj / dt  # stiction holds (the joint comes to rest)
+                else:
+                    moving_up = vj >= STICK_RPS or (abs(vj) < STICK_RPS and acc > 0.0)
+                    acc2 = acc - (cc[j] if moving_up else -cc[j])
+                    if abs(vj) >= STICK_RPS and (vj + acc2 * dt) * vj < 0.0 and abs(acc) <= cc[j]:
+                        acc2 = -vj / dt  # friction brings the joint to rest within the interval
+                    acc = acc2
+            # rate and soft angle limits on the rate at the end of the next interval
+            v_hi, v_lo = vmax[j], -vmax[j]
+            hi_by, lo_by = RATE_LIMIT, RATE_LIMIT  # which limit sets each bound
+            if math.isfinite(hi[j]):
+                room = _max(hi[j] - th[j], 0.0)
+                bound = 2.0 * room / dt - vj
+                if bound < v_hi:
+                    v_hi, hi_by = bound, TRAVEL_LIMIT
+                if math.isfinite(amax[j]):
+                    bound = math.sqrt(2.0 * amax[j] * room)
+                    if bound < v_hi:
+                        v_hi, hi_by = bound, TRAVEL_LIMIT
+            if math.isfinite(lo[j]):
+                room = _max(th[j] - lo[j], 0.0)
+                bound = -2.0 * room / dt - vj
+                if bound > v_lo:
+                    v_lo, lo_by = bound, TRAVEL_LIMIT
+                if math.isfinite(amax[j]):
+                    bound = -math.sqrt(2.0 * amax[j] * room)
+                    if bound > v_lo:
+                        v_lo, lo_by = bound, TRAVEL_LIMIT
+            if v_lo > v_hi:
+                v_hi, hi_by = v_lo, lo_by
+            v_end = vj + acc * dt
+            if v_end > v_hi:
+                acc, flag = (v_hi - vj) / dt, flag | hi_by
+            elif v_end < v_lo:
+                acc, flag = (v_lo - vj) / dt, flag | lo_by
+            a[j] = acc
+            flags[k, j] = flag
+    for i in range(9):
+        state[15 + i] = Ch[i]
