@@ -193,6 +193,8 @@ class Simulation:
         self.source = make_run_source(config, self.model.params) if source is None else source
         self.samples = 0
         self.gnss = make_gnss(config.gnss, config.seed)
+        #: facts learnt while the run goes (RunInfo.report): the gimbal's limit counts
+        self.report: dict[str, Any] = {}
 
     def run_info(self, t0_ns: int) -> RunInfo:
         sd_f, sd_w = white_noise_sd(self.model, self.dt_s)
@@ -202,6 +204,7 @@ class Simulation:
             noise_f_sd=sd_f, noise_omega_sd=sd_w, version=__version__,
             extra_fields={**(dict(GNSS_FIELDS) if self.gnss is not None else {}),
                           **getattr(self.profile, "extra_fields", {})},
+            report=self.report,
         )
 
     # ------------------------------------------------------------------ chunk loop
@@ -262,6 +265,8 @@ class Simulation:
                     )
                     if hasattr(self.profile, "chunk_extra"):  # gimbal-control hook: commanded angles, errors
                         chunk.extra.update(self.profile.chunk_extra(chunk))
+                    if hasattr(self.profile, "report"):  # gimbal-control hook: limit counts so far
+                        self.report["gimbal"] = self.profile.report()
                     self._check_finite(chunk)
                     if self.gnss is not None:
                         chunk.extra.update(self.gnss.extra(chunk))
@@ -524,8 +529,22 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
         messages.append(tally.line(s.target, what, notes, details.get(id(s))))
     if pacing_stats is not None and pacing_stats.releases:
         messages.append(pacing_stats.line())
+    warnings = _gimbal_messages(sim, messages)
     # the source's provenance after the run (a live source learns its events as it flies)
-    return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe()}
+    return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe(),
+            "gimbal": sim.report.get("gimbal"), "warnings": warnings}
+
+
+def _gimbal_messages(sim: Simulation, messages: list[str]) -> list[str]:
+    """Gimbal-control hook: the profile's summary lines (limit counts) into ``messages``, its
+    warnings (a gimbal at a travel or rate limit, a saturated loop) logged; returns the warnings."""
+    if not hasattr(sim.profile, "report_messages"):
+        return []
+    lines, warnings = sim.profile.report_messages()
+    messages.extend(lines)
+    for w in warnings:
+        log.warning("warning: %s", w)
+    return list(warnings)
 
 
 __all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry", "make_run_source",

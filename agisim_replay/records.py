@@ -249,7 +249,9 @@ class RunInfo:
     source: {"name": ..., "sha256": ... (files)}; noise: per-sample standard deviations of
     the white noise of f (m/s²) and omega (rad/s), (3,) each, for covariances;
     version: tool version; extra_fields: the ``ImuChunk.extra`` arrays every chunk of this run
-    carries, name -> width (1 for (N,), 3 for (N, 3)), e.g. the virtual GNSS columns.
+    carries, name -> width (1 for (N,), 3 for (N, 3)), e.g. the virtual GNSS columns;
+    report: what the run learns as it goes (JSON-able), updated in place after every chunk, so
+    complete when the sinks close (e.g. "gimbal": the stabilise loop's samples at each limit).
     """
 
     t0_ns: int
@@ -262,3 +264,4 @@ class RunInfo:
     noise_omega_sd: Array
     version: str
     extra_fields: dict[str, int] = field(default_factory=dict)
+    report: dict[str, Any] = field(default_factory=dict)

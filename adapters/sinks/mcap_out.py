@@ -311,6 +311,8 @@ class McapSink(ImuSink):
                     "imu_samples": str(self._samples),
                     "first_time_ns": str(self._t_first if self._t_first is not None else ""),
                     "last_time_ns": str(self._t_last if self._t_last is not None else ""),
+                    # what the run learnt as it went (the stabilise loop's limit counts)
+                    **({"report": _dumps(self._info.report)} if self._info is not None and self._info.report else {}),
                 },
             )
             self._writer.finish()
