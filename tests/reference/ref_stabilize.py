@@ -60,17 +60,24 @@ def _mm(A: list[list[float]], B: list[list[float]]) -> list[list[float]]:
 
 
 def _exp(x: float, y: float, z: float) -> list[list[float]]:
-    """Rodrigues' formula I + s1 [φ×] + s2 [φ×]² for φ = (x, y, z), series below |φ|² = 1e-8."""
+    """Rodrigues' formula I + s1 [φ×] + s2 [φ×]² for φ = (x, y, z), with [φ×]² = φφᵀ − |φ|² I;
+    s1 = sin|φ|/|φ|, s2 = (1 − cos|φ|)/|φ|², by their series below |φ|² = 1e-8. (Products
+    associate as (s2 φ_i) φ_j with i <= j, the compiled loop's order: compared bit for bit.)"""
+    phi = (x, y, z)
     a2 = x * x + y * y + z * z
     if a2 < 1e-8:
-        s1 = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
-        s2 = 0.5 - a2 / 24.0 + a2 * a2 / 720.0
+        s1, s2 = 1.0 - a2 / 6.0 + a2 * a2 / 120.0, 0.5 - a2 / 24.0 + a2 * a2 / 720.0
     else:
-        a = math.sqrt(a2)
-        s1, s2 = math.sin(a) / a, (1.0 - math.cos(a)) / a2
-    return [[1.0 - s2 * (y * y + z * z), -s1 * z + s2 * x * y, s1 * y + s2 * x * z],
-            [s1 * z + s2 * x * y, 1.0 - s2 * (x * x + z * z), -s1 * x + s2 * y * z],
-            [-s1 * y + s2 * x * z, s1 * x + s2 * y * z, 1.0 - s2 * (x * x + y * y)]]
+        s1, s2 = math.sin(math.sqrt(a2)) / math.sqrt(a2), (1.0 - math.cos(math.sqrt(a2))) / a2
+    K = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+    out = [[0.0] * 3 for _ in range(3)]
+    for i in range(3):
+        j, m = (i + 1) % 3, (i + 2) % 3
+        out[i][i] = 1.0 - s2 * (phi[min(j, m)] * phi[min(j, m)] + phi[max(j, m)] * phi[max(j, m)])
+        for j in range(3):
+            if j != i:
+                out[i][j] = s1 * K[i][j] + s2 * phi[min(i, j)] * phi[max(i, j)]
+    return out
 
 
 def _log(C: list[list[float]]) -> tuple[float, float, float]:
