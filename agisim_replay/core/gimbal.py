@@ -106,11 +106,9 @@ def _mounting(st, M):  # pragma: no cover - compiled
             m00 * b0 + m10 * b1 + m20 * b2, m01 * b0 + m11 * b1 + m21 * b2, m02 * b0 + m12 * b1 + m22 * b2)
 
 
-# work buffer of the exact chain: the frame state (24 components: :func:`get_state`) and per
+# work buffer of the exact chain: the frame state (24 components: :func:`_get_state`) and per
 # joint (pan, tilt, roll) its cos, sin, rate and acceleration (12)
 _X_JOINT, _X_SIZE = 24, 36
-#: length of the exact chain's work buffer (callers of :func:`chain_block` allocate it)
-CHAIN_BUFFER = _X_SIZE * SOA
 
 
 @kernel
@@ -121,54 +119,44 @@ def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, 
     vectorises it; per row the links are a serial, latency-bound chain) and the IMU states
     are copied out."""
     n = r1.shape[0]
-    X = np.empty(CHAIN_BUFFER)
+    X = np.empty(_X_SIZE * SOA)
+    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
     for b0 in range(0, n, BLOCK):
         m = min(BLOCK, n - b0)
         for k in range(m):
             r = b0 + k
-            put_state(X, k, (r1[r, 0], r1[r, 1], r1[r, 2], v1[r, 0], v1[r, 1], v1[r, 2], a1[r, 0], a1[r, 1],
+            _put_state(X, k, (r1[r, 0], r1[r, 1], r1[r, 2], v1[r, 0], v1[r, 1], v1[r, 2], a1[r, 0], a1[r, 1],
                               a1[r, 2], *mat9(C1, r), w1[r, 0], w1[r, 1], w1[r, 2], al1[r, 0], al1[r, 1], al1[r, 2]))
             for j in range(3):
-                put_joint(X, j, k, (c_th[r, j], s_th[r, j], th_d[r, j], th_dd[r, j]))
-        chain_block(X, m, levers, M, mount)
+                c = _X_JOINT + 4 * j
+                X[c * SOA + k], X[(c + 1) * SOA + k] = c_th[r, j], s_th[r, j]
+                X[(c + 2) * SOA + k], X[(c + 3) * SOA + k] = th_d[r, j], th_dd[r, j]
+        for k in range(m):  # JOINT_AXES: pan about z, tilt about y, roll about x
+            st = _joint(_lever_arm(_get_state(X, k), l0[0], l0[1], l0[2]), 2, *_get_joint(X, 0, k))
+            st = _joint(_lever_arm(st, l1[0], l1[1], l1[2]), 1, *_get_joint(X, 1, k))
+            st = _joint(_lever_arm(st, l2[0], l2[1], l2[2]), 0, *_get_joint(X, 2, k))
+            _put_state(X, k, st)
+        if mount:  # else identity mounting at the roll origin: b_I == g_R
+            for k in range(m):
+                _put_state(X, k, _mounting(_lever_arm(_get_state(X, k), l3[0], l3[1], l3[2]), M))
         for k in range(m):
             r = b0 + k
             (r2[r, 0], r2[r, 1], r2[r, 2], v2[r, 0], v2[r, 1], v2[r, 2], a2[r, 0], a2[r, 1], a2[r, 2],
              c00, c01, c02, c10, c11, c12, c20, c21, c22,
-             w2[r, 0], w2[r, 1], w2[r, 2], al2[r, 0], al2[r, 1], al2[r, 2]) = get_state(X, k)
+             w2[r, 0], w2[r, 1], w2[r, 2], al2[r, 0], al2[r, 1], al2[r, 2]) = _get_state(X, k)
             store9(C2, r, (c00, c01, c02, c10, c11, c12, c20, c21, c22))
 
 
 @kernel
-def chain_block(X, m, levers, M, mount):  # pragma: no cover - compiled
-    """The chain in place on rows 0..m-1 of a work buffer X (length :data:`CHAIN_BUFFER`; per
-    row the frame state, :func:`put_state`, and the joints, :func:`put_joint`): b_c's state
-    in, b_I's out (:func:`get_state`); levers (4, 3) m, M = C_bI_gR, mount as
-    GimbalGeometry.has_mounting."""
-    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
-    for k in range(m):
-        put_state(X, k, _chain_links(get_state(X, k), _get_joint(X, 0, k), _get_joint(X, 1, k),
-                                     _get_joint(X, 2, k), l0, l1, l2))
-    if mount:  # else identity mounting at the roll origin: b_I == g_R
-        for k in range(m):
-            put_state(X, k, _mounting(_lever_arm(get_state(X, k), l3[0], l3[1], l3[2]), M))
-
-
-@kernel
-def _chain_links(st, pan, tilt, roll, l0, l1, l2):  # pragma: no cover - compiled
-    """The frame state (24-tuple) carried from b_c through the pan, tilt and roll links
-    (JOINT_AXES: pan about z, tilt about y, roll about x) to g_R; each joint as (cos, sin,
-    rate, acceleration), lever arms l0, l1, l2 (3,) m. The fixed mounting is the caller's."""
+def chain_links(st, pan, tilt, roll, l0, l1, l2):  # pragma: no cover - compiled
+    """One frame state (24-tuple, as in :func:`_lever_arm`) carried from b_c through the pan,
+    tilt and roll links (JOINT_AXES) to g_R, for kernels that step one row at a time; each
+    joint as (cos, sin, rate, acceleration), lever arms l0, l1, l2 (3,) m; the fixed mounting
+    (:func:`_mounting` after the lever arm l3) is the caller's. (:func:`_exact_chain_rows`
+    writes the same three links in its loop: behind a call the loop does not vectorise.)"""
     st = _joint(_lever_arm(st, l0[0], l0[1], l0[2]), 2, *pan)
     st = _joint(_lever_arm(st, l1[0], l1[1], l1[2]), 1, *tilt)
     return _joint(_lever_arm(st, l2[0], l2[1], l2[2]), 0, *roll)
-
-
-@kernel
-def put_joint(X, j, k, joint):  # pragma: no cover - compiled
-    """Joint j's (cos, sin, rate, acceleration) of row k into the exact chain's work buffer."""
-    c = _X_JOINT + 4 * j
-    X[c * SOA + k], X[(c + 1) * SOA + k], X[(c + 2) * SOA + k], X[(c + 3) * SOA + k] = joint
 
 
 @kernel
@@ -179,13 +167,13 @@ def _get_joint(X, j, k):  # pragma: no cover - compiled
 
 
 @kernel
-def get_state(X, k):  # pragma: no cover - compiled
+def _get_state(X, k):  # pragma: no cover - compiled
     """Row k's frame state, the 24-tuple (r, v, a, C row-major, w, al), from a work buffer."""
     return (*get9(X, 0, k), *get9(X, 9, k), *get3(X, 18, k), *get3(X, 21, k))
 
 
 @kernel
-def put_state(X, k, st):  # pragma: no cover - compiled
+def _put_state(X, k, st):  # pragma: no cover - compiled
     """Row k's frame state into a work buffer."""
     (r0, r1, r2, v0, v1, v2, a0, a1, a2, c00, c01, c02, c10, c11, c12, c20, c21, c22, w0, w1, w2, b0, b1, b2) = st
     put9(X, 0, k, (r0, r1, r2, v0, v1, v2, a0, a1, a2))

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import UsageError, did_you_mean
 from ..records import ImuSignals
-from .jit import kernel
+from .jit import inline_kernel, kernel
 
 Array = np.ndarray
 
@@ -257,7 +257,7 @@ def _quantise_rows(x, lsb, total, level):  # pragma: no cover - compiled
         quantise_row(x, k, lsb, total, level)
 
 
-@kernel
+@inline_kernel
 def quantise_row(x, k, lsb, total, level):  # pragma: no cover - compiled
     """Row k of :func:`_quantise_rows` (callable from other kernels)."""
     for i in range(3):
@@ -355,7 +355,7 @@ def _sensor_rows(f, w, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a
         sensor_row(f, w, k, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt_s, dv, dth)
 
 
-@kernel
+@inline_kernel
 def sensor_row(f, w, k, b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, dt_s,
                dv, dth):  # pragma: no cover - compiled
     """Row k of :func:`_sensor_rows` (callable from other kernels)."""

@@ -74,6 +74,17 @@ def kernel(fn: Callable[..., Any]) -> Any:
     return disp
 
 
+def inline_kernel(fn: Callable[..., Any]) -> Any:
+    """:func:`kernel` for a row body that other kernels call: inlined into each caller when the
+    caller compiles (numba ``inline="always"``), so the caller's loop is optimised as if the
+    body were written in it (a separate function hides its arrays' aliasing from the loop
+    vectoriser and costs a call with every array argument unpacked)."""
+    try:
+        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy", inline="always")(fn)
+    except RuntimeError:  # as kernel(): no writable cache location
+        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy", inline="always")(fn)
+
+
 @kernel
 def mat9(M: Any, k: int) -> tuple[float, ...]:  # pragma: no cover - compiled
     """Row k of an (N, 3, 3) stack as a row-major 9-tuple (kernels carry 3×3 matrices as
@@ -192,4 +203,4 @@ def sincos(x: Any) -> tuple[np.ndarray, np.ndarray]:
     return s.reshape(a.shape), c.reshape(a.shape)
 
 
-__all__ = ["BLOCK", "SOA", "get3", "get9", "kernel", "mat9", "mul9", "put3", "put9", "sincos", "sincos_into", "store9"]
+__all__ = ["BLOCK", "SOA", "get3", "get9", "inline_kernel", "kernel", "mat9", "mul9", "put3", "put9", "sincos", "sincos_into", "store9"]

@@ -13,7 +13,7 @@ import numpy as np
 from ..records import PlatformState
 from .earth import OMEGA_IE, gravity_row
 from .gimbal import _SERIES_X, _skew_of_delta, _small_angle_scale, dcm_pair_rate
-from .jit import BLOCK, SOA, get3, get9, kernel, mat9, mul9, put3, put9
+from .jit import BLOCK, SOA, get3, get9, inline_kernel, kernel, mat9, mul9, put3, put9
 
 Array = np.ndarray
 
@@ -44,7 +44,7 @@ def _exact_rates_rows(C, r, v, a, w_eb, f, w):  # pragma: no cover - compiled
             (w_eb[k, 0], w_eb[k, 1], w_eb[k, 2]))
 
 
-@kernel
+@inline_kernel
 def exact_rates_row(r, v, a, C, w_eb):  # pragma: no cover - compiled
     """One row of :func:`exact_rates` (callable from other kernels): (f_ib_b, omega_ib_b) as a 6-tuple from r_e, v_e, a_e,
     omega_eb_b (3-tuples) and C_b_e (row-major 9-tuple)."""
@@ -77,7 +77,7 @@ def _lobatto_rows(start, interior, end, dt_s, wt, out):  # pragma: no cover - co
             out[k, m] = lobatto(dt_s, wt, start[k, m], interior[k, 0, m], interior[k, 1, m], end[k, m])
 
 
-@kernel
+@inline_kernel
 def lobatto(dt_s, wt, y0, y1, y2, y3):  # pragma: no cover - compiled
     """∫ over one interval of length dt_s from the values y0..y3 at its 4 Lobatto nodes, weights
     wt (:data:`LOB_W`); callable from other kernels."""

@@ -62,7 +62,7 @@ from ..errors import UsageError
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, GimbalGeometry, ImuSignals, PlatformState, PoseTruth
 from . import earth
-from .gimbal import CHAIN_BUFFER, chain_block, get_state, put_joint, put_state
+from .gimbal import _lever_arm, _mounting, chain_links
 from .gimbal_limits import LimitMonitor
 from .gimbal_profiles import check_options, option_number
 from .imu_errors import (
@@ -552,7 +552,7 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
     n = tau.shape[0]
     th4, c4, s4, v4 = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
     fn, wnod = np.empty((4, 3)), np.empty((4, 3))
-    X = np.empty(CHAIN_BUFFER)
+    l0, l1, l2, l3 = levers[0], levers[1], levers[2], levers[3]
     th, v, a = state[0:3], state[3:6], state[6:9]
     a_lag, integ = state[9:12], state[12:15]
     Ch = (state[15], state[16], state[17], state[18], state[19], state[20], state[21], state[22], state[23])
@@ -567,15 +567,15 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
                 th4[3 * i + j] = th[j] + v[j] * t + 0.5 * a[j] * t * t
                 v4[3 * i + j] = v[j] + a[j] * t
         sincos_into(th4, s4, c4)
-        for i in range(4):  # the exact chain at the 4 nodes, in a work buffer (core.jit)
+        for i in range(4):  # the exact chain and the instantaneous rates at the 4 nodes
             q = 3 * k + i  # the instants of interval k: rows 3k (its start) to 3k + 3 (its end)
-            put_state(X, i, (r1[q, 0], r1[q, 1], r1[q, 2], v1[q, 0], v1[q, 1], v1[q, 2], a1[q, 0], a1[q, 1],
-                             a1[q, 2], *mat9(C1, q), w1[q, 0], w1[q, 1], w1[q, 2], al1[q, 0], al1[q, 1], al1[q, 2]))
-            for j in range(3):
-                put_joint(X, j, i, (c4[3 * i + j], s4[3 * i + j], v4[3 * i + j], a[j]))
-        chain_block(X, 4, levers, M, mount)
-        for i in range(4):  # the instantaneous rates at the nodes
-            st = get_state(X, i)
+            u = 3 * i
+            plat = (r1[q, 0], r1[q, 1], r1[q, 2], v1[q, 0], v1[q, 1], v1[q, 2], a1[q, 0], a1[q, 1], a1[q, 2],
+                    *mat9(C1, q), w1[q, 0], w1[q, 1], w1[q, 2], al1[q, 0], al1[q, 1], al1[q, 2])
+            st = chain_links(plat, (c4[u], s4[u], v4[u], a[0]), (c4[u + 1], s4[u + 1], v4[u + 1], a[1]),
+                             (c4[u + 2], s4[u + 2], v4[u + 2], a[2]), l0, l1, l2)
+            if mount:
+                st = _mounting(_lever_arm(st, l3[0], l3[1], l3[2]), M)
             (fn[i, 0], fn[i, 1], fn[i, 2], wnod[i, 0], wnod[i, 1], wnod[i, 2]) = exact_rates_row(
                 (st[0], st[1], st[2]), (st[3], st[4], st[5]), (st[6], st[7], st[8]),
                 (st[9], st[10], st[11], st[12], st[13], st[14], st[15], st[16], st[17]), (st[18], st[19], st[20]))
