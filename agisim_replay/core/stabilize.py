@@ -425,7 +425,7 @@ class StabilizeProfile(GimbalProfile):
         quant = np.array([err_carry.sum_dv, err_carry.level_dv, err_carry.sum_dth, err_carry.level_dth], dtype=float)
         out = {k: np.empty((n, 3)) for k in ("f", "w", "dv", "dth", "fm", "wm", "dvm", "dthm", "ang", "rate", "r_e", "v_e")}
         C_e = np.empty((n, 3, 3))
-        flags = np.zeros((n, 3), dtype=np.int8)
+        counts = np.zeros((len(LIMITS), 3), dtype=np.int64)
         state = np.concatenate([s.th, s.v, s.a, s.a_lag, s.integ, s.C_hat.ravel()])
         _loop_rows(
             *(np.ascontiguousarray(x, dtype=float) for x in (st_all.r_e, st_all.v_e, st_all.a_e, st_all.C_b_e,
@@ -435,14 +435,14 @@ class StabilizeProfile(GimbalProfile):
             p.k_att, p.k_rate, p.k_int, beta, p.accel_max, p.rate_max, p.viscous, p.coulomb, p.angle_min, p.angle_max,
             float(dt), error_free, *sensor_arguments(model, draws, dt)[:-1], lsb_dv, lsb_dth, quant, state,
             out["f"], out["w"], out["dv"], out["dth"], out["fm"], out["wm"], out["dvm"], out["dthm"], out["ang"],
-            out["rate"], out["r_e"], out["v_e"], C_e, flags)
+            out["rate"], out["r_e"], out["v_e"], C_e, counts)
         s.th, s.v, s.a, s.a_lag, s.integ = (state[3 * i:3 * i + 3].copy() for i in range(5))
         s.C_hat = state[15:].reshape(3, 3).copy()
         s.t_prev = float(t_end[-1])
         if not error_free:
             err_carry = replace(err_carry, sum_dv=quant[0].copy(), level_dv=quant[1].copy(), sum_dth=quant[2].copy(),
                                 level_dth=quant[3].copy())
-        self.limits.add(flags)
+        self.limits.add(n, counts)
         true = ImuSignals(out["f"], out["w"], out["dv"], out["dth"])
         meas_all = ImuSignals(out["fm"], out["wm"], out["dvm"], out["dthm"])
         imu_pose = earth.pose_truth(*earth.ned_pose(out["r_e"], out["v_e"], C_e))
@@ -484,7 +484,7 @@ def _joint_rate_vec(theta: Array, theta_dot: Array) -> Array:
 
 
 
-#: limit flags of :func:`_loop_rows` per sample and joint axis (bits), in report order
+#: the limits :func:`_loop_rows` counts (the bit of limit i in a sample's flag: 1 << i)
 LIMITS = ("rate_limit", "travel_limit", "torque_limit", "integrator_limit")
 RATE_LIMIT, TRAVEL_LIMIT, TORQUE_LIMIT, INTEGRATOR_LIMIT = 1, 2, 4, 8
 
@@ -503,11 +503,10 @@ class LimitCounts:
     samples: int = 0
     counts: Array = field(default_factory=lambda: np.zeros((len(LIMITS), 3), dtype=np.int64))
 
-    def add(self, flags: Array) -> None:
-        """Count a chunk's flags (n, 3) (bits RATE_LIMIT, TRAVEL_LIMIT, TORQUE_LIMIT, INTEGRATOR_LIMIT)."""
-        self.samples += int(flags.shape[0])
-        for i in range(len(LIMITS)):
-            self.counts[i] += np.count_nonzero(flags & (1 << i), axis=0)
+    def add(self, n: int, counts: Array) -> None:
+        """Add a chunk of n samples and its counts (len(LIMITS), 3) per limit and joint axis."""
+        self.samples += int(n)
+        self.counts += counts
 
     def report(self) -> dict[str, Any]:
         """{"samples": N, "rate_limit": [pan, tilt, roll], ...}: plain ints (JSON-able)."""
@@ -534,7 +533,7 @@ class LimitCounts:
 def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_dt,
                k_att, k_rate, k_int, beta, amax, vmax, cv, cc, lo, hi, dt, error_free,
                b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, lsb_dv, lsb_dth, quant,
-               state, f, w, dv, dth, fm, wm, dvm, dthm, ang, rate, r_e, v_e, C_e, flags):  # pragma: no cover - compiled
+               state, f, w, dv, dth, fm, wm, dvm, dthm, ang, rate, r_e, v_e, C_e, counts):  # pragma: no cover - compiled
     """The stabilise loop over the n samples of a chunk (the module docstring's loop, in order).
 
     Inputs: the platform's ECEF states at the 4 Lobatto nodes of every interval (3n + 1 rows:
@@ -547,8 +546,8 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
     and rates there (:mod:`.gimbal`, :mod:`.kinematics`), the Lobatto integral, the run's error
     model on that sample (:func:`~.imu_errors.sensor_row`, :func:`~.imu_errors.quantise_row`),
     then the controller on the emitted gyro. Outputs (n, 3): true and measured f, ω, dv, dθ,
-    the joint angles and rates at the interval ends, the IMU's ECEF r, v, C at the ends, and
-    the limit flags (bits of :data:`LIMITS`)."""
+    the joint angles and rates at the interval ends, the IMU's ECEF r, v, C at the ends; and
+    ``counts`` (len(LIMITS), 3): the samples at each limit per joint axis, incremented."""
     n = tau.shape[0]
     th4, c4, s4, v4 = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
     fn, wnod = np.empty((4, 3)), np.empty((4, 3))
@@ -671,6 +670,8 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
             elif v_end < v_lo:
                 acc, flag = (v_lo - vj) / dt, flag | lo_by
             a[j] = acc
-            flags[k, j] = flag
+            for bit in range(4):  # the samples at each limit (LIMITS), per joint axis
+                if flag & (1 << bit):
+                    counts[bit, j] += 1
     for i in range(9):
         state[15 + i] = Ch[i]
