@@ -431,7 +431,7 @@ def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
         limits = list(report())
         warnings += limits
         if limits:
-            notes.append(f"gimbal limits met on {len(limits)} axis{'es' if len(limits) > 1 else ''} (see warning)")
+            notes.append(f"gimbal limits met on {len(limits)} {'axes' if len(limits) > 1 else 'axis'} (see warning)")
     return notes, warnings
 
 
@@ -527,24 +527,13 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
     for s in opened:  # one line per output: what, how many samples, span, notable events
         what = OUTPUT_KINDS.get(s.section, s.section or type(s).__name__)
         messages.append(tally.line(s.target, what, notes, details.get(id(s))))
+    if hasattr(sim.profile, "report_lines"):  # gimbal-control hook: the loop's limit counts
+        messages.extend(sim.profile.report_lines())
     if pacing_stats is not None and pacing_stats.releases:
         messages.append(pacing_stats.line())
-    warnings = _gimbal_messages(sim, messages)
     # the source's provenance after the run (a live source learns its events as it flies)
     return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe(),
             "gimbal": sim.report.get("gimbal"), "warnings": warnings}
-
-
-def _gimbal_messages(sim: Simulation, messages: list[str]) -> list[str]:
-    """Gimbal-control hook: the profile's summary lines (limit counts) into ``messages``, its
-    warnings (a gimbal at a travel or rate limit, a saturated loop) logged; returns the warnings."""
-    if not hasattr(sim.profile, "report_messages"):
-        return []
-    lines, warnings = sim.profile.report_messages()
-    messages.extend(lines)
-    for w in warnings:
-        log.warning("warning: %s", w)
-    return list(warnings)
 
 
 __all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry", "make_run_source",

@@ -1,4 +1,5 @@
-"""Where a gimbal meets its limits: travel stops, rate limit, a command it cannot reach.
+"""Where a gimbal meets its limits: travel stops, rate limit, a command it cannot reach, a
+saturated stabilise loop.
 
 A gimbal profile with servo limits (``stabilize``) feeds every chunk's joint angles, rates and
 commands to a :class:`LimitMonitor`; at the end of the run the monitor says, per axis, how long
@@ -25,14 +26,16 @@ RATE_TOL = 1e-6
 
 @dataclass
 class LimitMonitor:
-    """Per-axis samples at a travel stop, at the rate limit, with the command beyond travel.
+    """Per-axis samples at a travel stop, at the rate limit, with the command beyond travel,
+    and (counted by the stabilise loop itself, :meth:`add_saturation`) with the loop saturated.
 
-    angle_min, angle_max (3,) rad; rate_max (3,) rad/s (inf = none).
+    angle_min, angle_max (3,) rad; rate_max (3,) rad/s; accel_max (3,) rad/s² (inf = none).
     """
 
     angle_min: Array
     angle_max: Array
     rate_max: Array
+    accel_max: Array = field(default_factory=lambda: np.full(3, math.inf))
     samples: int = 0
     dt_s: float = 0.0
     at_travel: Array = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
@@ -40,10 +43,24 @@ class LimitMonitor:
     cmd_outside: Array = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
     first_t_s: Array = field(default_factory=lambda: np.full(3, math.nan))
     worst_error_rad: float = 0.0
+    #: samples with the lagged torque command beyond accel_max, with the rate loop's
+    #: integrator at its ±accel_max clamp (2, 3)
+    saturated: Array = field(default_factory=lambda: np.zeros((2, 3), dtype=np.int64))
 
     @property
     def active(self) -> bool:
-        return bool(np.any(np.isfinite(self.angle_min) | np.isfinite(self.angle_max) | np.isfinite(self.rate_max)))
+        return bool(np.any(np.isfinite(self.angle_min) | np.isfinite(self.angle_max) | np.isfinite(self.rate_max)
+                           | np.isfinite(self.accel_max)))
+
+    def add_saturation(self, t_s: Array, torque: Array, integrator: Array, first: Array) -> None:
+        """A chunk's samples (3,) per axis at the torque limit and with the integrator at its
+        clamp, and the index of each axis's first such sample in the chunk (-1: none); t_s (N,)
+        s are the chunk's times (call after :meth:`add` of the same chunk)."""
+        self.saturated[0] += np.asarray(torque, dtype=np.int64)
+        self.saturated[1] += np.asarray(integrator, dtype=np.int64)
+        for j in range(3):
+            if first[j] >= 0 and not self.first_t_s[j] <= t_s[first[j]]:
+                self.first_t_s[j] = float(t_s[first[j]])
 
     def add(self, t_s: Array, dt_s: float, theta_rad: Array, rate_rps: Array, cmd_rad: Array,
             error_rad: Array | None = None) -> None:
@@ -78,8 +95,14 @@ class LimitMonitor:
                 parts.append(f"commanded beyond its travel for {self.cmd_outside[j] * self.dt_s:.1f} s")
             if self.at_rate[j]:
                 parts.append(f"at its rate limit ({self.rate_max[j]:g} rad/s) for {self.at_rate[j] * self.dt_s:.1f} s")
+            if self.saturated[0, j]:
+                parts.append(f"at its torque limit ({self.accel_max[j]:g} rad/s², the stabilise loop saturated) for "
+                             f"{self.saturated[0, j] * self.dt_s:.1f} s")
+            if self.saturated[1, j]:
+                parts.append(f"with its rate-loop integrator at the clamp for {self.saturated[1, j] * self.dt_s:.1f} s")
             if parts:
-                share = 100.0 * max(self.at_travel[j], self.cmd_outside[j], self.at_rate[j]) / max(self.samples, 1)
+                share = 100.0 * max(self.at_travel[j], self.cmd_outside[j], self.at_rate[j],
+                                    *self.saturated[:, j]) / max(self.samples, 1)
                 worst = f"; pointing error there up to {self.worst_error_rad:.3g} rad" if self.worst_error_rad else ""
                 out.append(f"gimbal {ax} {', '.join(parts)} ({share:.0f} % of the run, from t = "
                            f"{self.first_t_s[j]:.1f} s): the loop cannot follow the command there{worst}")

@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numba
 import numpy as np
@@ -63,10 +63,10 @@ class _UserFunctionCache(FunctionCache):  # type: ignore[misc]
     _impl_class = _UserCacheImpl
 
 
-def kernel(fn: Callable[..., Any]) -> Any:
+def kernel(fn: Callable[..., Any], inline: Literal["never", "always"] = "never") -> Any:
     """Compile ``fn`` (loops over rows, scalar locals) with the project's flags. Kernels are
     private to their stage module; the typed public function around each one checks shapes."""
-    disp = numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(fn)
+    disp = numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy", inline=inline)(fn)
     try:
         disp._cache = _UserFunctionCache(fn)  # type: ignore[attr-defined]  # numba's enable_caching(), our locator
     except RuntimeError:  # no writable cache folder (read-only home): compile once per process
@@ -79,10 +79,7 @@ def inline_kernel(fn: Callable[..., Any]) -> Any:
     caller compiles (numba ``inline="always"``), so the caller's loop is optimised as if the
     body were written in it (a separate function hides its arrays' aliasing from the loop
     vectoriser and costs a call with every array argument unpacked)."""
-    try:
-        return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy", inline="always")(fn)
-    except RuntimeError:  # as kernel(): no writable cache location
-        return numba.njit(cache=False, nogil=True, fastmath=False, error_model="numpy", inline="always")(fn)
+    return kernel(fn, inline="always")
 
 
 @kernel

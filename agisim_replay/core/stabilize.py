@@ -311,7 +311,7 @@ class StabilizeProfile(GimbalProfile):
         self.stream_t0 = 0.0
         self.limits = LimitCounts()
         p = self.params
-        self.limit_monitor = LimitMonitor(p.angle_min, p.angle_max, p.rate_max)
+        self.limit_monitor = LimitMonitor(p.angle_min, p.angle_max, p.rate_max, p.accel_max)
 
     def run_warnings(self) -> list[str]:
         """The profile's own report at the end of a run: axes that sat at a travel stop or
@@ -426,6 +426,7 @@ class StabilizeProfile(GimbalProfile):
         out = {k: np.empty((n, 3)) for k in ("f", "w", "dv", "dth", "fm", "wm", "dvm", "dthm", "ang", "rate", "r_e", "v_e")}
         C_e = np.empty((n, 3, 3))
         counts = np.zeros((len(LIMITS), 3), dtype=np.int64)
+        first_sat = np.full(3, -1, dtype=np.int64)
         state = np.concatenate([s.th, s.v, s.a, s.a_lag, s.integ, s.C_hat.ravel()])
         _loop_rows(
             *(np.ascontiguousarray(x, dtype=float) for x in (st_all.r_e, st_all.v_e, st_all.a_e, st_all.C_b_e,
@@ -435,7 +436,7 @@ class StabilizeProfile(GimbalProfile):
             p.k_att, p.k_rate, p.k_int, beta, p.accel_max, p.rate_max, p.viscous, p.coulomb, p.angle_min, p.angle_max,
             float(dt), error_free, *sensor_arguments(model, draws, dt)[:-1], lsb_dv, lsb_dth, quant, state,
             out["f"], out["w"], out["dv"], out["dth"], out["fm"], out["wm"], out["dvm"], out["dthm"], out["ang"],
-            out["rate"], out["r_e"], out["v_e"], C_e, counts)
+            out["rate"], out["r_e"], out["v_e"], C_e, counts, first_sat)
         s.th, s.v, s.a, s.a_lag, s.integ = (state[3 * i:3 * i + 3].copy() for i in range(5))
         s.C_hat = state[15:].reshape(3, 3).copy()
         s.t_prev = float(t_end[-1])
@@ -451,16 +452,16 @@ class StabilizeProfile(GimbalProfile):
         C_true = transpose(earth.C_n_e(plat_pose.lat_rad, plat_pose.lon_rad)) @ C_e
         extra = self._extras(imu_pose, C_true, cmd, out["ang"], out["rate"])
         self.limit_monitor.add(t_end - stream_t0, dt, out["ang"], out["rate"], cmd.theta, extra["pointing_error_rad"])
+        self.limit_monitor.add_saturation(t_end - stream_t0, counts[2], counts[3], first_sat)
         return true, imu_pose, plat_pose, out["ang"], meas_all, err_carry, extra
 
     def report(self) -> dict[str, Any]:
         """What the loop met so far: samples at each limit per joint axis (:class:`LimitCounts`)."""
         return {"profile": "stabilize", **self.limits.report()}
 
-    def report_messages(self) -> tuple[list[str], list[str]]:
-        """(summary lines, warnings) of the run so far: the limit counts, and one warning per
-        joint axis and limit that acted (a gimbal riding a travel or rate limit, a saturated loop)."""
-        return self.limits.messages()
+    def report_lines(self) -> list[str]:
+        """The run summary's line of the limit counts (the warnings are :meth:`run_warnings`)."""
+        return [self.limits.line()]
 
     def _extras(self, imu: PoseTruth, C_true: Array, cmd: Command, ang: Array, rate: Array) -> dict[str, Array]:
         C_err = transpose(C_true) @ cmd.C_cmd_n  # commanded b_I -> true b_I
@@ -512,28 +513,19 @@ class LimitCounts:
         """{"samples": N, "rate_limit": [pan, tilt, roll], ...}: plain ints (JSON-able)."""
         return {"samples": self.samples, **{name: self.counts[i].tolist() for i, name in enumerate(LIMITS)}}
 
-    def messages(self) -> tuple[list[str], list[str]]:
-        """(the summary line, the warnings) of :meth:`report`."""
-        n = max(self.samples, 1)
-        line = (f"gimbal stabilize: samples at a limit (pan/tilt/roll of {self.samples}): "
+    def line(self) -> str:
+        """The summary line of :meth:`report`."""
+        return (f"gimbal stabilize: samples at a limit (pan/tilt/roll of {self.samples}): "
                 + ", ".join(f"{name.split('_')[0]} {'/'.join(str(int(c)) for c in self.counts[i])}"
                             for i, name in enumerate(LIMITS)))
-        warnings = []
-        for i, name in enumerate(LIMITS):
-            axes = [(axis, int(c)) for axis, c in zip(("pan", "tilt", "roll"), self.counts[i], strict=True) if c]
-            if not axes:
-                continue
-            what = "the stabilise loop saturated at its" if i >= 2 else "the gimbal rode its"
-            warnings.append(f"{what} {name.replace('_', ' ')}: " + ", ".join(
-                f"{axis} at {c} of {self.samples} samples ({100.0 * c / n:.3g} %)" for axis, c in axes))
-        return [line], warnings
 
 
 @kernel
 def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_dt,
                k_att, k_rate, k_int, beta, amax, vmax, cv, cc, lo, hi, dt, error_free,
                b_a, b_g, bias_a, bias_g, A, G, Gg, range_a, range_g, z_a, z_g, sd_a, sd_g, lsb_dv, lsb_dth, quant,
-               state, f, w, dv, dth, fm, wm, dvm, dthm, ang, rate, r_e, v_e, C_e, counts):  # pragma: no cover - compiled
+               state, f, w, dv, dth, fm, wm, dvm, dthm, ang, rate, r_e, v_e, C_e, counts,
+               first_sat):  # pragma: no cover - compiled
     """The stabilise loop over the n samples of a chunk (the module docstring's loop, in order).
 
     Inputs: the platform's ECEF states at the 4 Lobatto nodes of every interval (3n + 1 rows:
@@ -546,8 +538,10 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
     and rates there (:mod:`.gimbal`, :mod:`.kinematics`), the Lobatto integral, the run's error
     model on that sample (:func:`~.imu_errors.sensor_row`, :func:`~.imu_errors.quantise_row`),
     then the controller on the emitted gyro. Outputs (n, 3): true and measured f, ω, dv, dθ,
-    the joint angles and rates at the interval ends, the IMU's ECEF r, v, C at the ends; and
-    ``counts`` (len(LIMITS), 3): the samples at each limit per joint axis, incremented."""
+    the joint angles and rates at the interval ends, the IMU's ECEF r, v, C at the ends;
+    ``counts`` (len(LIMITS), 3): the samples at each limit per joint axis, incremented; and
+    ``first_sat`` (3,): per axis the first sample that saturated the loop (torque or integrator
+    limit), where it is still -1."""
     n = tau.shape[0]
     th4, c4, s4, v4 = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
     fn, wnod = np.empty((4, 3)), np.empty((4, 3))
@@ -673,5 +667,7 @@ def _loop_rows(r1, v1, a1, C1, w1, al1, tau, levers, M, mount, C_cmd, w_ff, win_
             for bit in range(4):  # the samples at each limit (LIMITS), per joint axis
                 if flag & (1 << bit):
                     counts[bit, j] += 1
+            if flag & (TORQUE_LIMIT | INTEGRATOR_LIMIT) and first_sat[j] < 0:
+                first_sat[j] = k
     for i in range(9):
         state[15 + i] = Ch[i]

@@ -42,8 +42,8 @@ def test_a_pan_slower_than_the_turn_rides_its_rate_limit(tmp_path: Path, caplog:
     assert g["travel_limit"] == [0, 0, 0] and g["torque_limit"] == [0, 0, 0]
     assert any(m.startswith("gimbal stabilize: samples at a limit") and f"rate {g['rate_limit'][0]}/0/0" in m
                for m in summary["messages"])
-    assert any("the gimbal rode its rate limit: pan at" in w for w in summary["warnings"])
-    assert any("warning: the gimbal rode its rate limit: pan" in r.getMessage() for r in caplog.records)
+    assert any(w.startswith("gimbal pan at its rate limit (0.0261799 rad/s) for 6.0 s") for w in summary["warnings"])
+    assert any(r.getMessage().startswith("gimbal pan at its rate limit") for r in caplog.records)
     # the metadata of the MCAP file, read by the mcap library: the same counts
     from mcap.reader import make_reader
 
@@ -88,6 +88,26 @@ def test_a_short_tilt_travel_is_ridden_and_a_weak_motor_saturates() -> None:
     assert cut.sum() > 0.1 * len(c)
     assert g["travel_limit"][1] - int(cut.sum()) in (0, 1)  # (the last sample's cut shows in no rate)
     assert g["torque_limit"][1] > 0 and g["torque_limit"][2] > 0
+    # the warnings say so per axis: the stop and the motor
+    warnings = sim.profile.run_warnings()  # type: ignore[attr-defined]
+    tilt = next(w for w in warnings if w.startswith("gimbal tilt"))
+    assert "at its travel stop (-1.5°/1.5°)" in tilt
+    assert f"at its torque limit (0.2 rad/s², the stabilise loop saturated) for {g['torque_limit'][1] * dt:.1f} s" in tilt
+
+
+def test_a_weak_motor_saturates_the_loop_on_a_step(tmp_path: Path) -> None:
+    # a 5° tilt step with 0.5 rad/s² asks the motor for more than it has (the 5 Hz loop wants
+    # ~ω_n² · 5° ≈ 86 rad/s² at the step): saturated until the joint has caught up
+    summary = run_turn(tmp_path, bandwidth_hz=5.0, accel_max_rps2=0.5, step_deg=[0, 5, 0], step_at_s=2.0)
+    g = summary["gimbal"]
+    assert g["torque_limit"][0] == g["torque_limit"][2] == 0 and g["torque_limit"][1] > 100
+    assert g["integrator_limit"][1] > 0 and g["rate_limit"] == g["travel_limit"] == [0, 0, 0]
+    (w,) = summary["warnings"]
+    # it starts at the step (2.0 s) and lasts as long as the counts say
+    assert w.startswith(f"gimbal tilt at its torque limit (0.5 rad/s², the stabilise loop saturated) for "
+                        f"{g['torque_limit'][1] / 200:.1f} s, with its rate-loop integrator at the clamp for "
+                        f"{g['integrator_limit'][1] / 200:.1f} s")
+    assert "from t = 2.0 s" in w
 
 
 def test_ideal_servos_report_zero_and_warn_nothing(tmp_path: Path) -> None:
@@ -109,4 +129,4 @@ def test_the_cli_prints_the_counts_and_the_warning(tmp_path: Path) -> None:
                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "agisim-replay: gimbal stabilize: samples at a limit (pan/tilt/roll of 1200): rate " in out.stderr
-    assert "agisim-replay: warning: the gimbal rode its rate limit: pan at" in out.stderr
+    assert "agisim-replay: gimbal pan at its rate limit (0.0261799 rad/s) for 6.0 s" in out.stderr
