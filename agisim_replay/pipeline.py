@@ -308,6 +308,8 @@ class Simulation:
         self.source = source
         self.samples = 0
         self.gnss = self.imus[0].gnss
+        #: facts learnt while the run goes (RunInfo.report): the gimbal's limit counts
+        self.report: dict[str, Any] = {}
 
     def run_info(self, t0_ns: int, name: str | None = None) -> RunInfo:
         """The RunInfo of instance ``name`` (default: the primary) for a stream of epoch ``t0_ns``
@@ -322,7 +324,7 @@ class Simulation:
             extra_fields={**(dict(GNSS_FIELDS) if imu.gnss is not None else {}),
                           **(getattr(self.profile, "extra_fields", {}) if gimbal else {}),
                           **(imu.sensors.setup.extra_fields if imu.sensors is not None else {})},
-            imu_name=imu.name, imu=imu.spec.describe(), lead_in_s=self.lead_in_s,
+            imu_name=imu.name, imu=imu.spec.describe(), lead_in_s=self.lead_in_s, report=self.report,
         )
 
     # ------------------------------------------------------------------ chunk loop
@@ -459,6 +461,8 @@ class Simulation:
                 chunk.extra.update(imu.sensors.extra(chunk))
             imu.samples += len(t_s)
             out.append(chunk)
+        if hasattr(self.profile, "report"):  # gimbal-control hook: limit counts so far
+            self.report["gimbal"] = self.profile.report()
         self.samples = self.imus[0].samples
         return out
 
@@ -675,7 +679,7 @@ def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
         limits = list(report())
         warnings += limits
         if limits:
-            notes.append(f"gimbal limits met on {len(limits)} axis{'es' if len(limits) > 1 else ''} (see warning)")
+            notes.append(f"gimbal limits met on {len(limits)} {'axes' if len(limits) > 1 else 'axis'} (see warning)")
     return notes, warnings
 
 
@@ -945,11 +949,14 @@ def run(config: RunConfig, progress: Any = None, sinks: list[ImuSink] | None = N
     for s in opened:  # one line per output: what, how many samples, span, notable events
         what = OUTPUT_KINDS.get(s.section, s.section or type(s).__name__)
         messages.append(tallies[id(s)].line(s.target, what, notes, details.get(id(s))))
+    if hasattr(sim.profile, "report_lines"):  # gimbal-control hook: the loop's limit counts
+        messages.extend(sim.profile.report_lines())
     if pacing_stats is not None and pacing_stats.releases:
         messages.append(pacing_stats.line())
     # the source's provenance after the run (a live source learns its events as it flies)
     return {"samples": sim.samples, "messages": messages, "status": status, "source": sim.source.describe(),
-            "lead_in_s": sim.lead_in_s, "pacing": pacing_stats.summary() if pacing_stats is not None else None}
+            "lead_in_s": sim.lead_in_s, "pacing": pacing_stats.summary() if pacing_stats is not None else None,
+            "gimbal": sim.report.get("gimbal"), "warnings": warnings}
 
 
 __all__ = ["RunConfig", "Simulation", "simulate", "run", "make_sinks", "make_geometry", "make_run_source",

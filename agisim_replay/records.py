@@ -259,7 +259,9 @@ class RunInfo:
     imu: its description (name, mount "gimbal" | "body", preset, seed, stream, rate_hz, ...);
     imus: the run info of every instance this output carries, in order, when it carries more
     than one (an MCAP file with the autopilot's and the payload's IMU), else empty;
-    lead_in_s: seconds of held first state at the start of the stream (``--lead-in``).
+    lead_in_s: seconds of held first state at the start of the stream (``--lead-in``);
+    report: what the run learns as it goes (JSON-able), updated in place after every chunk, so
+    complete when the sinks close (e.g. "gimbal": the stabilise loop's samples at each limit).
     """
 
     t0_ns: int
@@ -276,3 +278,4 @@ class RunInfo:
     imu: dict[str, Any] = field(default_factory=dict)
     imus: list[RunInfo] = field(default_factory=list)
     lead_in_s: float = 0.0
+    report: dict[str, Any] = field(default_factory=dict)

@@ -148,6 +148,18 @@ def _exact_chain_rows(r1, v1, a1, C1, w1, al1, s_th, c_th, th_d, th_dd, levers, 
 
 
 @kernel
+def chain_links(st, pan, tilt, roll, l0, l1, l2):  # pragma: no cover - compiled
+    """One frame state (24-tuple, as in :func:`_lever_arm`) carried from b_c through the pan,
+    tilt and roll links (JOINT_AXES) to g_R, for kernels that step one row at a time; each
+    joint as (cos, sin, rate, acceleration), lever arms l0, l1, l2 (3,) m; the fixed mounting
+    (:func:`_mounting` after the lever arm l3) is the caller's. (:func:`_exact_chain_rows`
+    writes the same three links in its loop: behind a call the loop does not vectorise.)"""
+    st = _joint(_lever_arm(st, l0[0], l0[1], l0[2]), 2, *pan)
+    st = _joint(_lever_arm(st, l1[0], l1[1], l1[2]), 1, *tilt)
+    return _joint(_lever_arm(st, l2[0], l2[1], l2[2]), 0, *roll)
+
+
+@kernel
 def _get_joint(X, j, k):  # pragma: no cover - compiled
     """Joint j's (cos, sin, rate, acceleration) of row k from the exact chain's work buffer."""
     c = _X_JOINT + 4 * j
