@@ -15,10 +15,14 @@ from __future__ import annotations
 import logging
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from helpers.doc_commands import PLACEHOLDERS, SHARED_LOGS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -42,7 +46,8 @@ def _half_unit(text: str) -> float:
 @pytest.mark.parametrize("doc,line,body", _toml_blocks(), ids=[f"{d}:{n}" for d, n, _ in _toml_blocks()])
 def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_path: Path) -> None:
     from agisim_replay.cli import load_config_file
-    from agisim_replay.pipeline import RunConfig, Simulation, make_sinks
+    from agisim_replay.instances import plan_run
+    from agisim_replay.pipeline import RunConfig, Simulation, effective_config, make_sinks
 
     path = tmp_path / "doc.toml"
     path.write_text(body, encoding="utf-8")
@@ -54,10 +59,20 @@ def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_pa
         assert plan.runs
         return
     data = load_config_file(str(path))
+    src = data.get("source")
+    if not src:  # a fragment (a table to add to a config): checked on a synthetic flight
+        data["source"] = "synthetic:turn?duration=2"
+    elif src in PLACEHOLDERS and PLACEHOLDERS[src][0] == "shared":  # "flight.bin": a real log stands in
+        if not (SHARED_LOGS / PLACEHOLDERS[src][1]).is_file():
+            pytest.skip(f"needs ../shared/logs/{PLACEHOLDERS[src][1]} (stands for {src})")
+        data["source"] = str(SHARED_LOGS / PLACEHOLDERS[src][1])
     cfg = RunConfig(**data)
-    sim = Simulation(cfg)  # builds the source, the gimbal profile (its options checked) and the IMU model
+    sinks = make_sinks(cfg)  # every output (options checked), as run() builds them
+    assert sinks or not cfg.outputs
+    cfg = effective_config(cfg, sinks)
+    # builds the source, the gimbal profile (its options checked), each IMU instance's model
+    sim = Simulation(cfg, plan=plan_run(cfg, sinks))
     sim.source.close()
-    assert make_sinks(cfg) or not cfg.outputs
 
 
 def test_example_configs_are_quoted_verbatim() -> None:
