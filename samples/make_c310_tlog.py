@@ -35,6 +35,9 @@ import numpy as np
 EPOCH_US = 1_704_067_200_000_000  # 2024-01-01T00:00:00Z
 BOOT_S = 120.0  # the autopilot booted this long before the flight starts
 RATE_HZ = 10.0
+IMU_RATE_HZ = 50.0  # SCALED_IMU, as ArduPilot streams it with SR_RAW_SENS = 50
+IMU_DELAY_US = 200  # a SCALED_IMU arrives this long after its sample instant
+G_MSS = 9.80665  # ArduPilot's GRAVITY_MSS: SCALED_IMU's mg
 # reception delays inside a burst (µs after the burst's boot-clock instant), in send order
 DELAY_US = {"ATTITUDE": 400, "GPS_RAW_INT": 700, "GLOBAL_POSITION_INT": 1000,
             "MOUNT_STATUS": 1200, "HEARTBEAT": 1500}
@@ -58,7 +61,7 @@ def fly(rate_hz: float = RATE_HZ) -> dict[str, np.ndarray]:
     from agisim_replay.core.gimbal_profiles import SineProfile
     from agisim_replay.core.rotation import dcm_to_euler, euler_to_dcm, rot_axis
 
-    src = JsbsimSource("jsbsim:c310-paper", {"imu_rate_hz": 200.0})
+    src = JsbsimSource("jsbsim:c310-paper?sensors=1", {"imu_rate_hz": 200.0})
     states = []
     n_burst = 0
     for seg in src.segments():
@@ -68,7 +71,11 @@ def fly(rate_hz: float = RATE_HZ) -> dict[str, np.ndarray]:
             if len(ks):
                 states.append(piece.state(ks / rate_hz))
                 n_burst = k_end + 1
+    t_j, f_j, w_j = src.flight.sensor_truth()  # JSBSim's own CG accelerometer and gyro, per FDM step
     src.close()
+    # the autopilot's IMU as SCALED_IMU streams it: the FDM steps at IMU_RATE_HZ
+    every = int(round(src.flight.fdm_rate_hz / IMU_RATE_HZ))
+    imu = slice(0, None, every)
     t = np.concatenate([s.t_s for s in states])
     r = np.concatenate([s.r_e for s in states])
     v = np.concatenate([s.v_e for s in states])
@@ -93,7 +100,8 @@ def fly(rate_hz: float = RATE_HZ) -> dict[str, np.ndarray]:
     C_m_h = np.asarray(rot_axis(2, -psi)) @ C_m_n
     mount = np.asarray(dcm_to_euler(C_m_h))
     return {"t_s": t, "lat": lat, "lon": lon, "h": h, "v_n": v_n, "rpy": rpy, "omega_b": w,
-            "gimbal": gimbal, "mount_rpy": mount, "events": src.describe()["events"]}
+            "gimbal": gimbal, "mount_rpy": mount, "events": src.describe()["events"],
+            "imu_t_s": t_j[imu], "imu_f_b": f_j[imu], "imu_w_b": w_j[imu]}
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -111,12 +119,30 @@ def build_tlog(flight: dict[str, np.ndarray] | None = None) -> bytes:
     out = bytearray()
     home_h = float(f["h"][0])
 
-    def put(t_us: int, msg: object) -> None:
-        out.extend(struct.pack(">Q", t_us))
-        out.extend(msg.pack(mav))  # type: ignore[attr-defined]
+    burst: list[tuple[int, object]] = []  # one burst's (reception µs, message), sent in time order
 
+    def put(t_us: int, msg: object) -> None:
+        burst.append((t_us, msg))
+
+    def send_burst() -> None:
+        for t_us, msg in sorted(burst, key=lambda m: m[0]):  # packed in send order: seq follows time
+            out.extend(struct.pack(">Q", t_us))
+            out.extend(msg.pack(mav))  # type: ignore[attr-defined]
+        burst.clear()
+
+    imu_t = f["imu_t_s"]
+    j = 0  # next SCALED_IMU sample
     for i, t in enumerate(f["t_s"]):
         t_us = EPOCH_US + int(round(t * 1e6))
+        # the autopilot's IMU samples up to the end of this burst, in time order with it
+        t_next = f["t_s"][i + 1] if i + 1 < len(f["t_s"]) else math.inf
+        while j < len(imu_t) and imu_t[j] < t_next - 1e-9:
+            ti = float(imu_t[j])
+            acc = [int(round(x * 1000.0 / G_MSS)) for x in f["imu_f_b"][j]]
+            gyr = [int(round(x * 1000.0)) for x in f["imu_w_b"][j]]
+            put(EPOCH_US + int(round(ti * 1e6)) + IMU_DELAY_US,
+                mav.scaled_imu_encode(int(round((BOOT_S + ti) * 1000)), *acc, *gyr, 0, 0, 0))
+            j += 1
         boot_ms = int(round((BOOT_S + t) * 1000))
         roll, pitch, yaw = (float(x) for x in f["rpy"][i])
         p, q, r = (float(x) for x in f["omega_b"][i])
@@ -149,6 +175,7 @@ def build_tlog(flight: dict[str, np.ndarray] | None = None) -> bytes:
                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                                      | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 10,
                                      mavlink.MAV_STATE_ACTIVE))
+        send_burst()
     return bytes(out)
 
 

@@ -88,6 +88,13 @@ def test_pymavlink_parses_every_message(flight) -> None:
         assert counts[typ] == n
         assert np.allclose(np.diff(times[typ]), 0.1, atol=1e-6)  # 10 Hz
     assert counts["HEARTBEAT"] == 201
+    # the autopilot's IMU: the FDM's readings at 50 Hz, t = 0 .. 199.98 s (JSBSim's Nx..Nz of a
+    # state are read after the next step: the last state has none)
+    assert counts["SCALED_IMU"] == len(flight["imu_t_s"]) == 10000
+    assert np.allclose(np.diff(times["SCALED_IMU"]), 0.02, atol=1e-6)
+    imu = last["SCALED_IMU"]
+    assert imu.xacc == round(flight["imu_f_b"][-1, 0] * 1000 / 9.80665)  # mg, ArduPilot's GRAVITY_MSS
+    assert imu.zgyro == round(flight["imu_w_b"][-1, 2] * 1000)  # mrad/s
     gps = last["GPS_RAW_INT"]
     assert gps.fix_type == 3 and gps.alt_ellipsoid == gps.alt  # JSBSim: geoid = ellipsoid
     gpi = last["GLOBAL_POSITION_INT"]
@@ -121,3 +128,29 @@ def test_replays_with_the_tlog_source(flight) -> None:
     # MOUNT_STATUS carries 0.01 deg; spline through 10 Hz samples of the 4 s pan sine:
     # amp w^4 / 384 dt^4 ... ~ 1e-5 rad. Bound 0.03 deg.
     assert np.degrees(np.abs(g.theta_rad - truth)).max() < 0.03
+
+
+def test_compare_against_jsbsims_own_sensors(capsys: pytest.CaptureFixture[str]) -> None:
+    """`compare` on the repo's log: an error-free body IMU simulated from the 10 Hz navigation
+    messages against the log's SCALED_IMU, i.e. JSBSim's CG accelerometer and gyro (physics
+    this project did not compute)."""
+    import json
+
+    from agisim_replay.cli import main
+
+    assert main(["compare", str(SAMPLE), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["recorded_rate_hz"] == pytest.approx(50.0, rel=1e-3)
+    assert rep["samples"]["air"] > 9000  # the flight is airborne from t ~ 3 s
+    gyro, accel = rep["gyro"]["air"], rep["accel"]["air"]
+    for ax in "xyz":
+        # gyro: SCALED_IMU's 1 mrad/s steps (0.29 mrad/s RMS) and the 10 Hz ATTITUDE spline's
+        # error at the turn entries bound the residual at ~1 mrad/s
+        assert gyro[ax]["rms"] < 1e-3 and gyro[ax]["corr"] > 0.9995
+        # accel: f from positions/velocities sent at 10 Hz in 1 cm/s steps: differentiated, a
+        # 0.01 m/s step over 0.1 s is 0.1 m/s² of noise before the source's smoothing and the
+        # 5 Hz low-pass; 1 mg steps (0.003 m/s² RMS) on top
+        assert accel[ax]["rms"] < 0.1 and abs(accel[ax]["bias"]) < 0.02
+    # the lift/drag axes carry metres per second squared of signal: near-perfect correlation;
+    # y (sideslip, a few 0.1 m/s² in the turn) has the smallest signal against the same noise
+    assert accel["x"]["corr"] > 0.995 and accel["z"]["corr"] > 0.995 and accel["y"]["corr"] > 0.95
