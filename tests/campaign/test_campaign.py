@@ -223,7 +223,8 @@ metrics = ["stats", "allan", "compare", "validate"]
         assert {k for k, v in got.items() if v is not None} == {k for k, v in expected.items() if v is not None}
         for k, v in expected.items():
             assert got[k] == v, (spec.index, k)
-        assert (row["compare.imu"] is not None) == (cfg.source.endswith(".bin"))  # the tlog recorded no IMU
+        # both logs carry the vehicle's own IMU: the sample tlog JSBSim's (SCALED_IMU), the rocking log IMU
+        assert row["compare.imu"] == ("IMU[0]" if cfg.source.endswith(".bin") else "SCALED_IMU")
     # the rocking log's recorded gyro x carries the 0.01 rad/s bias the log writer put in
     # (run 7: seed 0 with the tactical IMU, whose own gyro bias instability, 0.8 deg/h = 4e-6 rad/s, is far below compare's
     # 2e-3 rad/s resolution on this log: 10 Hz attitude in 0.01 deg steps, see test_compare.py)
