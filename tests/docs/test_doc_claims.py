@@ -44,7 +44,8 @@ def _half_unit(text: str) -> float:
 
 
 @pytest.mark.parametrize("doc,line,body", _toml_blocks(), ids=[f"{d}:{n}" for d, n, _ in _toml_blocks()])
-def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_path: Path) -> None:
+def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
     from agisim_replay.cli import load_config_file
     from agisim_replay.instances import plan_run
     from agisim_replay.pipeline import RunConfig, Simulation, effective_config, make_sinks
@@ -66,6 +67,9 @@ def test_toml_blocks_are_accepted_configs(doc: str, line: int, body: str, tmp_pa
         if not (SHARED_LOGS / PLACEHOLDERS[src][1]).is_file():
             pytest.skip(f"needs ../shared/logs/{PLACEHOLDERS[src][1]} (stands for {src})")
         data["source"] = str(SHARED_LOGS / PLACEHOLDERS[src][1])
+    elif (ROOT / str(src).split("?")[0]).exists():  # a repo file (samples/...)
+        data["source"] = str(ROOT / str(src))
+    monkeypatch.chdir(tmp_path)  # relative outputs (sim.mcap) as in a reader's own folder
     cfg = RunConfig(**data)
     sinks = make_sinks(cfg)  # every output (options checked), as run() builds them
     assert sinks or not cfg.outputs
