@@ -1,0 +1,493 @@
+"""Airframe vibration at the IMU: a model per sensor and axis, synthesised chunk by chunk (pure,
+carried, from its own seed stream).
+
+What a multirotor's IMU feels besides the motion of the vehicle: motor and propeller vibration,
+airframe modes, the shake of the control loop. Per sensor (accelerometer m/s², gyro rad/s) the
+model holds
+
+* a broadband part: a one-sided power spectral density ``psd`` (unit²/Hz) per axis on a frequency
+  grid ``f_hz`` (0 above its last point), continuous-time, at the sensor: a Gaussian process
+  with that spectrum, times an *envelope* ``g(t)`` common to the three axes:
+  ``log g_j = beta_j · (z(t) - z0) + s_j(t)`` per axis j with ``z`` the motors' activity (the
+  spread of the motor commands across the motors and the rate of their mean, :class:`MotorSignal`)
+  and ``s_j`` a Gauss–Markov process (SD ``sigma_j``, correlation time ``tau_s``). The envelope makes the vibration grow where the motors work and gives it the
+  heavy tails (kurtosis above 3) a real airframe shows; it is normalised so that the mean power
+  over the flight the model came from is the fitted PSD (``norm`` = E[g²] there);
+* narrow lines (motor and blade harmonics): ``amp_j · Re{A(t) exp(i phi(t))}`` with the
+  frequency ``phi'/2π = f0 + slope (u(t) - u0)`` following the throttle ``u`` (a fixed line:
+  slope 0), and A a complex Gauss–Markov envelope (E|A|² = 2) whose bandwidth gives the line its
+  -3 dB width ``width_hz`` (a Lorentzian).
+
+How the samples are made, so that the output is what the chip and host make of it
+(:mod:`.frontend`): the broadband part is drawn at the *output* rate from the spectrum the
+chain leaves, ``P_out(f) = Σ_m |H(f + m fs)|² P(|f + m fs|)`` (the aliasing sum of the chain's
+closed-form response H: exact in distribution for a stationary Gaussian process, and the envelope
+is slow beside the chain's milliseconds), as white noise through a zero-phase FIR by block FFT;
+the noise of block b comes from ``SeedSequence(seed, spawn_key=(key, stream, b + 1))``, so any
+chunking gives the same samples bit for bit. Lines are evaluated as exact averages over each ODR
+period (or output interval without a front end) of the piecewise-linear phase and go through the
+chain in the time domain with the truth: a tone above the output's Nyquist aliases as it does in
+the sensor. Envelopes are sequential Gauss–Markov draws from ``SeedSequence(seed,
+spawn_key=(key,))`` (``(key, stream)`` for IMU instance stream > 0), carried.
+
+Spawn keys 3000–3199 (:data:`VIB_KEYS`): IMU errors use 0–99, the GNSS 1000+, the other
+sensors 2000+, so adding vibration shifts no other stream.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+from .imu_errors import gauss_markov
+from .jit import kernel, sincos
+
+Array = np.ndarray
+SENSORS = ("accel", "gyro")
+#: SeedSequence spawn keys: broadband noise blocks, broadband envelope, line envelopes (+ index)
+VIB_KEYS = {"accel_broadband": 3000, "gyro_broadband": 3001, "accel_envelope": 3002, "gyro_envelope": 3003,
+            "accel_activity": 3004, "gyro_activity": 3005, "accel_lines": 3100, "gyro_lines": 3150}
+MAX_LINES = 50
+#: the envelope's regressors from the motors (:meth:`MotorSignal.features`)
+FEATURES = ("spread", "throttle_rate")
+
+
+def _spawn(key: int, stream: int) -> tuple[int, ...]:
+    """Spawn key of a sequential process in an IMU instance's seed stream (stream 0: ``(key,)``)."""
+    return (key,) if stream == 0 else (key, stream)
+
+
+def _rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
+
+
+# ----------------------------------------------------------------------------- motor signal
+@dataclass(frozen=True)
+class MotorSignal:
+    """The motors of a log: ``outputs`` (N, M) per motor at ``t_s`` (N,) s on the source's
+    clock, normalised commands 0..1 (``kind`` "throttle": PWM or actuator outputs) or rotor
+    speeds in rev/s (``kind`` "rpm": ESC telemetry); ``source`` names the log messages."""
+
+    t_s: Array
+    outputs: Array
+    kind: str = "throttle"
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, float)
+        u = np.asarray(self.outputs, float)
+        if u.ndim == 1:
+            u = u[:, None]
+        if t.ndim != 1 or len(t) < 2 or u.shape[0] != len(t) or not np.all(np.diff(t) > 0):
+            raise UsageError("a motor signal needs >= 2 strictly increasing instants and one row of outputs per instant")
+        if not np.all(np.isfinite(u)):
+            raise UsageError("a motor signal must be finite")
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "outputs", u)
+        # the envelope's regressors, each averaged over ~1 s: the spread of the motor commands
+        # across the motors (attitude control at work) and the rate of their mean (climb control)
+        mean = u.mean(axis=1)
+        spread = u.std(axis=1) if u.shape[1] > 1 else np.zeros(len(t))
+        rate = np.abs(np.gradient(mean, t))
+        dt = float(np.median(np.diff(t)))
+        w = max(1, int(round(1.0 / dt)))
+        kern = np.ones(w) / w
+        feats = np.column_stack([np.convolve(np.pad(x, (w // 2, w - 1 - w // 2), mode="edge"), kern, mode="valid")
+                                 for x in (spread, rate)])
+        object.__setattr__(self, "_features", feats)
+        object.__setattr__(self, "_mean", mean)
+
+    def throttle(self, t_s: Any) -> Array:
+        """Mean of the motors at ``t_s`` (linear interpolation, ends held)."""
+        return np.interp(np.asarray(t_s, float), self.t_s, self._mean)  # type: ignore[attr-defined]
+
+    def features(self, t_s: Any) -> Array:
+        """(n, 2) envelope regressors at ``t_s``: the motors' spread (SD across the motors) and the
+        absolute rate of their mean (per s), both averaged over 1 s (:data:`FEATURES`)."""
+        t = np.asarray(t_s, float)
+        f = self._features  # type: ignore[attr-defined]
+        return np.column_stack([np.interp(t, self.t_s, f[:, q]) for q in range(f.shape[1])])
+
+    def window(self, t0: float, t1: float) -> MotorSignal:
+        """The samples within [t0, t1] (at least the two nearest)."""
+        i = max(0, int(np.searchsorted(self.t_s, t0)) - 1)
+        j = min(len(self.t_s), int(np.searchsorted(self.t_s, t1, side="right")) + 1)
+        j = max(j, i + 2)
+        return MotorSignal(self.t_s[i:j], self.outputs[i:j], self.kind, self.source)
+
+
+# ----------------------------------------------------------------------------- the model
+@dataclass(frozen=True)
+class Line:
+    """A narrow line: frequency ``f0_hz + slope_hz (u - u0)`` with u the throttle (0..1, or rev/s),
+    RMS ``amp`` (3,) per axis, -3 dB width ``width_hz``."""
+
+    f0_hz: float
+    amp: Array
+    width_hz: float = 0.5
+    slope_hz: float = 0.0
+    u0: float = 0.0
+
+    def __post_init__(self) -> None:
+        a = np.broadcast_to(np.asarray(self.amp, float), (3,)).copy()
+        if not (math.isfinite(self.f0_hz) and self.f0_hz >= 0 and np.all(np.isfinite(a)) and np.all(a >= 0)
+                and math.isfinite(self.width_hz) and self.width_hz > 0 and math.isfinite(self.slope_hz)
+                and math.isfinite(self.u0)):
+            raise UsageError(f"bad vibration line (f0 {self.f0_hz!r} Hz, amp {self.amp!r}, width {self.width_hz!r} Hz)")
+        object.__setattr__(self, "amp", a)
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Slow amplitude of the broadband part per axis j: log g_j = Σ_q beta[j, q] (z_q - z0_q) + s_j,
+    with z (:data:`FEATURES`: the motors' spread and throttle rate, common to the axes) and s_j
+    Gauss–Markov (SD sigma[j], correlation time tau_s, independent per axis); norm[j] = E[g_j²]
+    over the flight fitted; z_sd, z_tau_s describe the regressors there (each drawn as a
+    Gauss–Markov process where a run has no motor signal); z_lo, z_hi: the range they covered
+    there, to which a run's regressors are clipped (the fit says nothing beyond it: a crash's
+    motor commands do not make the airframe shake e^20 times harder)."""
+
+    beta: Any = 0.0
+    z0: Any = 0.0
+    sigma: Any = 0.0
+    tau_s: float = 1.0
+    norm: Any = 1.0
+    z_sd: Any = 0.0
+    z_tau_s: Any = 1.0
+    z_lo: Any = -math.inf
+    z_hi: Any = math.inf
+
+    def __post_init__(self) -> None:
+        nq = len(FEATURES)
+        try:
+            beta = np.broadcast_to(np.asarray(self.beta, float), (3, nq)).copy()
+            vec = {k: np.broadcast_to(np.asarray(getattr(self, k), float), (n,)).copy()
+                   for k, n in (("z0", nq), ("sigma", 3), ("norm", 3), ("z_sd", nq), ("z_tau_s", nq),
+                                ("z_lo", nq), ("z_hi", nq))}
+        except ValueError as err:
+            raise UsageError(f"vibration envelope: bad shape ({err}; beta is 3 x {nq}, sigma and norm 3, "
+                             f"z0, z_sd, z_tau_s {nq})") from err
+        ok = (np.all(np.isfinite(beta)) and all(np.all(np.isfinite(v)) for k, v in vec.items() if k not in ("z_lo", "z_hi"))
+              and not np.any(np.isnan(vec["z_lo"])) and not np.any(np.isnan(vec["z_hi"])) and np.all(vec["z_lo"] <= vec["z_hi"])
+              and math.isfinite(self.tau_s) and self.tau_s > 0 and np.all(vec["sigma"] >= 0)
+              and np.all(vec["norm"] > 0) and np.all(vec["z_sd"] >= 0) and np.all(vec["z_tau_s"] > 0))
+        if not ok:
+            raise UsageError(f"bad vibration envelope {self!r}")
+        object.__setattr__(self, "beta", beta)
+        for k, v in vec.items():
+            object.__setattr__(self, k, v)
+
+    @property
+    def is_flat(self) -> bool:
+        return not np.any(self.beta) and not np.any(self.sigma)
+
+
+@dataclass(frozen=True)
+class SensorVibration:
+    """The vibration of one sensor (see the module docstring): broadband ``psd`` (M, 3) on
+    ``f_hz`` (M,), lines, envelope."""
+
+    f_hz: Array
+    psd: Array
+    lines: tuple[Line, ...] = ()
+    envelope: Envelope = field(default_factory=Envelope)
+
+    def __post_init__(self) -> None:
+        f = np.asarray(self.f_hz, float)
+        p = np.asarray(self.psd, float)
+        if p.ndim == 1:
+            p = np.repeat(p[:, None], 3, axis=1)
+        if f.ndim != 1 or len(f) < 2 or p.shape != (len(f), 3) or not np.all(np.diff(f) > 0) or f[0] < 0 \
+                or not np.all(np.isfinite(p)) or np.any(p < 0):
+            raise UsageError("a vibration PSD needs >= 2 increasing non-negative frequencies and 3 finite "
+                             "non-negative PSD values per frequency")
+        if len(self.lines) > MAX_LINES:
+            raise UsageError(f"at most {MAX_LINES} vibration lines per sensor")
+        object.__setattr__(self, "f_hz", f)
+        object.__setattr__(self, "psd", p)
+        object.__setattr__(self, "lines", tuple(self.lines))
+
+    def psd_at(self, f_hz: Array) -> Array:
+        """Broadband PSD (K, 3) at ``f_hz`` (linear interpolation, 0 outside the grid)."""
+        f = np.abs(np.asarray(f_hz, float))
+        return np.column_stack([np.interp(f, self.f_hz, self.psd[:, j], left=0.0, right=0.0) for j in range(3)])
+
+    def variance(self) -> Array:
+        """Variance per axis (3,): broadband plus lines."""
+        return np.trapezoid(self.psd, self.f_hz, axis=0) + sum((ln.amp ** 2 for ln in self.lines), np.zeros(3))
+
+
+@dataclass(frozen=True)
+class VibrationModel:
+    """Vibration of the accelerometer and the gyro (either may be None: none) and its provenance."""
+
+    accel: SensorVibration | None = None
+    gyro: SensorVibration | None = None
+    source: str = ""
+
+    def sensor(self, name: str) -> SensorVibration | None:
+        return self.accel if name == "accel" else self.gyro
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain TOML/JSON-able form (read back by :func:`model_from_dict`)."""
+        out: dict[str, Any] = {"source": self.source}
+        for name in SENSORS:
+            sv = self.sensor(name)
+            if sv is None:
+                continue
+            e = sv.envelope
+            out[name] = {
+                "f_hz": sv.f_hz.tolist(), "psd": sv.psd.tolist(),
+                "envelope": {"beta": e.beta.tolist(), "z0": e.z0.tolist(), "sigma": e.sigma.tolist(),
+                             "tau_s": e.tau_s, "norm": e.norm.tolist(), "z_sd": e.z_sd.tolist(),
+                             "z_tau_s": e.z_tau_s.tolist(), "z_lo": e.z_lo.tolist(), "z_hi": e.z_hi.tolist()},
+                "lines": [{"f0_hz": ln.f0_hz, "amp": ln.amp.tolist(), "width_hz": ln.width_hz,
+                           "slope_hz": ln.slope_hz, "u0": ln.u0} for ln in sv.lines],
+            }
+        return out
+
+
+def model_from_dict(data: dict[str, Any], what: str = "vibration model") -> VibrationModel:
+    """A :class:`VibrationModel` from :meth:`VibrationModel.to_dict`'s form; UsageError naming the
+    bad entry."""
+    if not isinstance(data, dict):
+        raise UsageError(f"{what} must be a table")
+    unknown = sorted(set(data) - {"source", *SENSORS})
+    if unknown:
+        raise UsageError(f"{what}: unknown key(s) {', '.join(unknown)} (known: source, accel, gyro)")
+    parts: dict[str, SensorVibration | None] = {}
+    for name in SENSORS:
+        tab = data.get(name)
+        if tab is None:
+            parts[name] = None
+            continue
+        try:
+            env = Envelope(**tab.get("envelope", {}))
+            lines = tuple(Line(**ln) for ln in tab.get("lines", []))
+            parts[name] = SensorVibration(np.asarray(tab["f_hz"], float), np.asarray(tab["psd"], float), lines, env)
+        except (KeyError, TypeError, ValueError) as err:
+            raise UsageError(f"{what}: bad [{name}] table ({err})") from err
+    if parts["accel"] is None and parts["gyro"] is None:
+        raise UsageError(f"{what}: needs an [accel] or a [gyro] table")
+    return VibrationModel(parts["accel"], parts["gyro"], str(data.get("source", "")))
+
+
+# ----------------------------------------------------------------------------- synthesis
+def output_psd(sv: SensorVibration, f_hz: Array, response: Any, out_rate_hz: float) -> Array:
+    """One-sided PSD (K, 3) of the broadband part in the output sequence at ``out_rate_hz``, at
+    ``f_hz`` in [0, out_rate/2]: the aliasing sum of |H|² P over the images f + m fs;
+    ``response(f)`` is the chain's complex response (:func:`.frontend.chain_response`)."""
+    f = np.asarray(f_hz, float)
+    fs = float(out_rate_hz)
+    m_max = int(math.ceil(sv.f_hz[-1] / fs)) + 1
+    out = np.zeros((len(f), 3))
+    for m in range(-m_max, m_max + 1):
+        fm = f + m * fs
+        P = sv.psd_at(fm)
+        if not P.any():
+            continue
+        out += (np.abs(response(fm)) ** 2)[:, None] * P
+    return out
+
+
+class _BlockNoise:
+    """Stationary Gaussian noise (3 axes) at one rate with a given one-sided PSD, as unit white
+    noise through a zero-phase FIR (length L, overlap-save FFT of length nfft >= 8 L, blocks of
+    B = nfft - L + 1 samples). The
+    white noise of block b (B samples, b >= -1: the block before the first fills the filter's
+    memory, so the first samples are stationary too) comes from ``SeedSequence(seed,
+    spawn_key=(key, stream, b + 1))``: every sample depends only on its index."""
+
+    NFFT = 8192  #: at least this FFT length; and at least 8 L, so that a block keeps 7/8 of it
+
+    def __init__(self, P_out: Array, fs: float, L: int, seed: int, key: int, stream: int) -> None:
+        self.L, self.seed, self.key, self.stream = L, seed, key, stream
+        self.nfft = max(self.NFFT, 8 * L)
+        self.B = self.nfft - L + 1
+        # |G|² = P fs / 2 (unit white noise at fs has one-sided PSD 2 / fs)
+        G = np.sqrt(np.maximum(P_out, 0.0) * fs / 2.0)  # (L/2 + 1, 3)
+        g = np.fft.irfft(G, n=L, axis=0)  # zero-phase, circularly symmetric
+        g = np.roll(g, L // 2, axis=0) * np.hanning(L)[:, None]  # causal (delay L/2), tapered
+        df = fs / L
+        w = np.full(G.shape[0], df)
+        w[0] = w[-1] = df / 2.0
+        target = (P_out * w[:, None]).sum(axis=0)  # the variance the spectrum asks for
+        have = (g ** 2).sum(axis=0)
+        g *= np.sqrt(np.where(have > 0, target / np.where(have > 0, have, 1.0), 0.0))[None, :]
+        self.Gf = np.ascontiguousarray(np.fft.rfft(g, n=self.nfft, axis=0).T)  # (3, nfft/2 + 1)
+        self.silent = not np.any(target > 0)
+        self.index = 0  # next sample index
+        self._blocks: dict[int, Array] = {}  # white-noise blocks kept for the next call
+        self._out: tuple[int, Array] | None = None  # last output block computed
+
+    def _white(self, b: int) -> Array:
+        blk = self._blocks.get(b)
+        if blk is None:
+            blk = _rng(self.seed, (self.key, self.stream, b + 1)).standard_normal((3, self.B))
+            self._blocks = {k: v for k, v in self._blocks.items() if k >= b - 1}
+            self._blocks[b] = blk
+        return blk
+
+    def _block(self, b: int) -> Array:
+        if self._out is not None and self._out[0] == b:
+            return self._out[1]
+        L, B = self.L, self.B
+        x = np.concatenate([self._white(b - 1)[:, B - (L - 1):], self._white(b)], axis=1) if L > 1 else self._white(b)
+        y = np.fft.irfft(np.fft.rfft(x, n=self.nfft) * self.Gf, n=self.nfft)[:, L - 1:L - 1 + B].T  # (B, 3)
+        self._out = (b, y)
+        return y
+
+    def take(self, n: int) -> Array:
+        """The next ``n`` samples (n, 3)."""
+        out = np.empty((n, 3))
+        if self.silent:
+            out[:] = 0.0
+            self.index += n
+            return out
+        i = 0
+        while i < n:
+            b, off = divmod(self.index, self.B)
+            k = min(n - i, self.B - off)
+            out[i:i + k] = self._block(b)[off:off + k]
+            i += k
+            self.index += k
+        return out
+
+
+class SensorVibrationStream:
+    """The vibration of one sensor for one IMU: broadband at the output rate (through the chain's
+    closed form), lines as averages over each ODR period (or output interval)."""
+
+    def __init__(self, name: str, sv: SensorVibration, out_rate_hz: float, response: Any, sub_ratio: int,
+                 seed: int, stream: int, motor: MotorSignal | None) -> None:
+        self.name, self.sv, self.motor = name, sv, motor
+        self.fs = float(out_rate_hz)
+        self.R = int(sub_ratio)
+        # broadband: FIR length from the model's resolution (4 points per grid step), 2^k in [256, 65536]
+        df = float(np.min(np.diff(sv.f_hz))) if len(sv.f_hz) > 1 else 1.0
+        L = int(2 ** min(16, max(8, math.ceil(math.log2(4.0 * self.fs / max(df, 1e-6))))))
+        f = np.arange(L // 2 + 1) * (self.fs / L)
+        self.P_out = output_psd(sv, f, response, self.fs)
+        self.f_out = f
+        self.noise = _BlockNoise(self.P_out, self.fs, L, seed, VIB_KEYS[f"{name}_broadband"], stream)
+        env = sv.envelope
+        self.env = env
+        self.rng_env = _rng(seed, _spawn(VIB_KEYS[f"{name}_envelope"], stream))
+        self.rng_act = _rng(seed, _spawn(VIB_KEYS[f"{name}_activity"], stream))
+        dt = 1.0 / self.fs
+        self.s_last = env.sigma * self.rng_env.standard_normal(3)
+        self.za_last = env.z_sd * self.rng_act.standard_normal(len(FEATURES))
+        if motor is None:  # the regressors are drawn as random processes with the fitted flight's statistics
+            self.norm = np.exp(2.0 * env.sigma ** 2 + 2.0 * ((env.beta * env.z_sd[None, :]) ** 2).sum(axis=1))
+        else:
+            self.norm = env.norm
+        self._dt = dt
+        # lines: each its own envelope stream; response at the line frequency is applied in the chain
+        self.line_rngs = [_rng(seed, _spawn(VIB_KEYS[f"{name}_lines"] + i, stream)) for i in range(len(sv.lines))]
+        self.line_state = []
+        for r in self.line_rngs:  # a random start phase and a stationary start of the envelope
+            ph = 2.0 * math.pi * float(r.random())
+            gm = r.standard_normal(2)
+            self.line_state.append(_LineState(gm, gm.copy(), np.array([math.cos(ph), math.sin(ph)])))
+
+    # -- broadband at the output instants t_end (n,)
+    def broadband(self, t_end: Array) -> Array:
+        n = len(t_end)
+        x = self.noise.take(n)
+        env = self.env
+        if env.is_flat:
+            return x / np.sqrt(self.norm) if np.any(self.norm != 1.0) else x
+        logg = np.zeros((n, 3))
+        if np.any(env.sigma):
+            s, self.s_last = gauss_markov(self.rng_env.standard_normal((n, 3)), env.sigma,
+                                           np.full(3, env.tau_s), self._dt, self.s_last)
+            logg += s
+        if np.any(env.beta):
+            if self.motor is not None:
+                z = np.clip(self.motor.features(t_end), env.z_lo[None, :], env.z_hi[None, :])
+                logg += (z - env.z0[None, :]) @ env.beta.T
+            elif np.any(env.z_sd):
+                z, self.za_last = gauss_markov(self.rng_act.standard_normal((n, len(FEATURES))), env.z_sd,
+                                                env.z_tau_s, self._dt, self.za_last)
+                logg += z @ env.beta.T
+        return x * np.exp(logg) / np.sqrt(self.norm)[None, :]
+
+    # -- lines averaged over sub-intervals ending at t_sub (n·R,), each of length dt_sub
+    def lines(self, t_sub: Array, dt_sub: float) -> Array | None:
+        if not self.sv.lines:
+            return None
+        n = len(t_sub)
+        out = np.zeros((n, 3))
+        n_out = n // self.R
+        tracked = self.motor is not None and any(ln.slope_hz != 0.0 for ln in self.sv.lines)
+        u = self.motor.throttle(t_sub) if tracked and self.motor is not None else np.zeros(0)
+        for ln, st, rng in zip(self.sv.lines, self.line_state, self.line_rngs, strict=True):
+            w = rng.standard_normal((n_out, 2))  # the envelope's draws, one pair per output sample
+            tau = 1.0 / (math.pi * ln.width_hz)
+            phi = math.exp(-self._dt / tau)
+            q = math.sqrt(1.0 - phi * phi)
+            if tracked and ln.slope_hz != 0.0:
+                freq = np.maximum(ln.f0_hz + ln.slope_hz * (u - ln.u0), 0.0)
+                f_prev = np.concatenate([[st.f_last if st.f_last is not None else freq[0]], freq[:-1]])
+                d = np.pi * (f_prev + freq) * dt_sub  # phase advance per sub-interval (trapezoid)
+                st.f_last = float(freq[-1])
+            else:
+                d = np.full(1, 2.0 * np.pi * ln.f0_hz * dt_sub)
+            sd, cd = sincos(d)
+            _line_rows(w, phi, q, st.gm, st.A_last, st.P, d, sd, cd, self.R, ln.amp, out)
+        return out
+
+
+@dataclass
+class _LineState:
+    """A line's carry: envelope (Gauss–Markov pair), its value at the last output instant, the
+    phasor exp(i phi) at the last sub-interval end, the last frequency."""
+
+    gm: Array
+    A_last: Array
+    P: Array
+    f_last: float | None = None
+
+
+@kernel
+def _line_rows(w, phi, q, gm, A_last, P, d, sd, cd, R, amp, out):  # pragma: no cover - compiled
+    """out[k] += amp · the average over sub-interval k of Re{A exp(i phi(t))}, phi linear over it
+    (advance d[k], or d[0] for every k when d has one element): P_start (e^{i d} - 1) / (i d).
+    The envelope A: a Gauss–Markov pair stepped once per output sample from the unit normals w
+    (n_out, 2), linear between output instants; P rotates by e^{i d} (sequential: chunking does
+    not change a bit)."""
+    varying = d.shape[0] > 1
+    k = 0
+    for j in range(w.shape[0]):
+        g0 = q * w[j, 0] + phi * gm[0]
+        g1 = q * w[j, 1] + phi * gm[1]
+        a0, a1 = A_last[0], A_last[1]
+        for m in range(R):
+            frac = (m + 1.0) / R
+            ar = a0 + (g0 - a0) * frac
+            ai = a1 + (g1 - a1) * frac
+            i = k if varying else 0
+            dd, s, c = d[i], sd[i], cd[i]
+            if dd > 1e-4:
+                fr, fi = s / dd, (1.0 - c) / dd  # (e^{i d} - 1) / (i d)
+            else:
+                fr, fi = 1.0 - dd * dd / 6.0, dd / 2.0
+            pr, pi = P[0], P[1]
+            vr = pr * fr - pi * fi  # P (e^{i d} - 1)/(i d)
+            vi = pr * fi + pi * fr
+            v = ar * vr - ai * vi  # Re{A ·}
+            for c3 in range(3):
+                out[k, c3] += amp[c3] * v
+            P[0] = pr * c - pi * s
+            P[1] = pr * s + pi * c
+            k += 1
+        gm[0], gm[1] = g0, g1
+        A_last[0], A_last[1] = g0, g1
+
+
+__all__ = ["FEATURES", "MotorSignal", "Line", "Envelope", "SensorVibration", "VibrationModel", "SensorVibrationStream",
+           "model_from_dict", "output_psd", "VIB_KEYS", "SENSORS"]

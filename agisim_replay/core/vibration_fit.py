@@ -1,0 +1,331 @@
+"""Fit a vibration model (:mod:`.vibration`) to the residual of a flight: recorded − simulated
+IMU, on the recorded instants, where the vehicle flew (pure).
+
+Per sensor:
+
+1. PSD per axis: Welch (Hann, 50 % overlap, segments of ~10 s) over every contiguous stretch
+   of the mask, periodograms averaged over all segments, of the residual r = rec − sim, of rec
+   and of sim. With rec = m + v (motion, vibration) and sim = m + ε (the motion as the navigation
+   solution gives it, with its error ε), all independent: P_r = P_v + P_ε, P_rec − P_sim =
+   P_v − P_ε, so the vibration's spectrum is P_v = (P_r + P_rec − P_sim)/2 = P_rec − Re S_rec,sim,
+   the recorded power the simulation does not share (kept >= a tenth of P_r: a difference of
+   noisy spectra). Where the simulation carries no motion (above a few Hz on a 10 Hz navigation
+   solution) P_v = P_r; below, on the shared logs, the simulated specific force carries 2–5 Hz
+   tilt content g·θ that the log does not (the velocity is smoothed at 1–2 Hz): fitting P_r there
+   would count it twice.
+2. Lines: bins of the axis sum more than ``line_db`` (6 dB) above its running median over
+   ±1 Hz, in groups no wider than 2 Hz, between ``fit_min_hz`` and the Nyquist frequency; each
+   group's excess power per axis is a line at its power-weighted centre, -3 dB width from its
+   spread. Where a motor signal exists the line is tracked: its peak in 8 s windows against the
+   mean throttle in them; a slope is kept when the two correlate (|r| >= 0.5 over >= 5 windows),
+   else the line is fixed.
+3. Broadband: the PSD with the line bins replaced by the running median, smoothed over ±2 bins.
+4. Both divided by the observation transfer |H_obs(f)|² (what the comparison does to a simulated
+   signal on its way to the recorded instants: the simulator's interval average, the vehicle's
+   low-pass, the interpolation), so that a simulation carrying the model shows the fitted
+   spectrum after the same processing. Below ``fit_min_hz`` (2 Hz: there the residual is the
+   navigation solution's error, not vibration) the PSD falls as f⁴ from its value there.
+5. Envelope: the residual band-passed to [fit_min, Nyquist) has a local power p_j(t) per axis
+   (1 s windows); ``log p_j = 2 beta_j · z + c_j + e_j`` by least squares against the motors'
+   activity z (their spread and throttle rate); the remaining spread of the amplitude (SD
+   ``sigma_j``) is what brings the model's kurtosis 3 E[g⁴]/E[g²]² to the vibration's own on that
+   axis (its fourth cumulant decomposed like its spectrum: (k4(r) + k4(rec) − k4(sim))/2, in the
+   band) (g = exp(beta_j · (z - z0) + s_j), s_j Gaussian), its correlation time where the
+   autocorrelation of e falls below 1/e.
+
+The first and last 5 s of every stretch in the air are left out: take-off and landing (spool-up,
+ground effect, contact) are transients, not the airframe's vibration; on one shared log the
+2–5 s after take-off alone carry the kurtosis 12 of its whole hover.
+
+The grid of the fitted PSD ends at the log's Nyquist frequency: a log sampled at 25 Hz tells
+where the vibration lands in 0–12.5 Hz after the vehicle's filters and aliasing, not where above
+it came from, and the model says exactly that (nothing above).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from .vibration import FEATURES, Envelope, Line, MotorSignal, SensorVibration, VibrationModel
+
+Array = np.ndarray
+
+
+RESIDUAL_FLOOR = 0.1  #: the vibration's PSD is at least this fraction of the residual's (see step 1)
+EDGE_S = 5.0  #: s left out at both ends of every stretch of the mask (take-off, landing)
+
+
+def _trim_edges(mask: Array, t: Array, fs: float, edge_s: float) -> Array:
+    out = mask.copy()
+    for run in runs_of(mask, t, 1.5 / fs):
+        a, b = run.start, run.stop
+        out[a:min(b, int(np.searchsorted(t, t[a] + edge_s, side="left")) + 0)] = False
+        out[max(a, int(np.searchsorted(t, t[b - 1] - edge_s, side="right"))):b] = False
+    return out
+
+
+def runs_of(mask: Array, t_s: Array, max_step_s: float) -> list[slice]:
+    """Contiguous stretches where ``mask`` holds and consecutive instants are at most
+    ``max_step_s`` apart."""
+    m = np.asarray(mask, bool)
+    t = np.asarray(t_s, float)
+    if not m.any():
+        return []
+    cut = np.r_[True, np.diff(t) > max_step_s]  # a gap before each instant
+    start = m & (cut | np.r_[True, ~m[:-1]])
+    end = m & (np.r_[cut[1:], True] | np.r_[~m[1:], True])
+    return [slice(int(a), int(b) + 1) for a, b in zip(np.flatnonzero(start), np.flatnonzero(end), strict=True)]
+
+
+def segment_length(fs_hz: float, seconds: float) -> int:
+    """Welch segment length: the power of two nearest ``seconds`` × fs (at least 16)."""
+    return int(2 ** max(4, round(math.log2(max(seconds * fs_hz, 16.0)))))
+
+
+def welch_runs(x: Array, mask: Array, t_s: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array, int]:
+    """Welch PSD (one-sided, unit²/Hz) of each column of ``x`` (N, C) over the stretches of ``mask``
+    (Hann, 50 % overlap, constant detrend per segment), averaged over all segments: (f (K,), P
+    (K, C), segments used). Stretches shorter than a segment are skipped."""
+    from scipy.signal import welch
+
+    x = np.asarray(x, float)
+    if x.ndim == 1:
+        x = x[:, None]
+    total = None
+    count = 0
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs_hz)
+    for r in runs_of(mask, t_s, 1.5 / fs_hz):
+        n = r.stop - r.start
+        if n < nperseg:
+            continue
+        nseg = 1 + (n - nperseg) // (nperseg // 2)
+        _, P = welch(x[r], fs=fs_hz, window="hann", nperseg=nperseg, noverlap=nperseg // 2, axis=0,
+                     detrend="constant", scaling="density")
+        total = P * nseg if total is None else total + P * nseg
+        count += nseg
+    if total is None:
+        return f, np.full((len(f), x.shape[1]), np.nan), 0
+    return f, total / count, count
+
+
+def psd_distance_db(f: Array, P_a: Array, P_b: Array, f_lo: float, f_hi: float) -> list[float | None]:
+    """Mean over the bins in [f_lo, f_hi] of |10 log10(P_a / P_b)| per column (None where a
+    spectrum is missing or zero)."""
+    sel = (f >= f_lo - 1e-9) & (f <= f_hi + 1e-9)
+    out: list[float | None] = []
+    for j in range(P_a.shape[1]):
+        a, b = P_a[sel, j], P_b[sel, j]
+        if not len(a) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a > 0) and np.all(b > 0)):
+            out.append(None)
+            continue
+        out.append(float(np.mean(np.abs(10.0 * np.log10(a / b)))))
+    return out
+
+
+def _running(P: Array, half: int, fn: Callable[..., Array]) -> Array:
+    pad = np.pad(P, ((half, half), (0, 0)), mode="reflect")
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1, axis=0)
+    return fn(win, axis=-1)
+
+
+def _lines(f: Array, P: Array, floor: Array, fit_min: float, line_db: float) -> list[tuple[slice, Array]]:
+    """Groups of bins (slice) where the axis sum exceeds its floor by line_db, with per-axis excess."""
+    S, Sf = P.sum(axis=1), floor.sum(axis=1)
+    df = f[1] - f[0]
+    hot = (S > Sf * 10 ** (line_db / 10.0)) & (f >= fit_min) & (f < f[-1])
+    out = []
+    k = 0
+    while k < len(f):
+        if not hot[k]:
+            k += 1
+            continue
+        a = k
+        while k < len(f) and hot[k]:
+            k += 1
+        a, b = max(a - 1, 0), min(k + 1, len(f))  # the bins either side belong to the peak's skirt
+        if (b - a) * df <= 2.0:
+            out.append((slice(a, b), np.maximum(P[a:b] - floor[a:b], 0.0)))
+    return out
+
+
+def _track(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal, f0: float, half_hz: float
+           ) -> tuple[float, float, float]:
+    """(slope Hz per throttle unit, u0, residual spread Hz) of a line's peak against the throttle
+    in 8 s windows (slope 0 when they do not correlate)."""
+    n = segment_length(fs, 8.0)
+    peaks, us = [], []
+    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    win = np.hanning(n)
+    sel = (freqs >= f0 - half_hz) & (freqs <= f0 + half_hz)
+    if sel.sum() < 3:
+        return 0.0, 0.0, 0.0
+    for run in runs_of(mask, t, 1.5 / fs):
+        for a in range(run.start, run.stop - n + 1, n // 4):
+            seg = r[a:a + n] - r[a:a + n].mean(axis=0)
+            spec = (np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2).sum(axis=1)
+            peaks.append(float(freqs[sel][np.argmax(spec[sel])]))
+            us.append(float(np.mean(motor.throttle(t[a:a + n]))))
+    if len(peaks) < 5 or np.std(us) <= 0:
+        return 0.0, float(np.mean(us)) if us else 0.0, 0.0
+    p, u = np.asarray(peaks), np.asarray(us)
+    corr = float(np.corrcoef(p, u)[0, 1])
+    if not abs(corr) >= 0.5:
+        return 0.0, float(u.mean()), float(p.std())
+    slope, icpt = np.polyfit(u, p, 1)
+    u0 = float(u.mean())
+    return float(slope), u0, float(np.std(p - (slope * u + icpt)))
+
+
+def _bandpass(r: Array, mask: Array, t: Array, fs: float, f_lo: float) -> Array:
+    from scipy.signal import butter, sosfiltfilt
+
+    out = np.zeros_like(r)
+    sos = butter(4, f_lo, btype="highpass", fs=fs, output="sos")
+    for run in runs_of(mask, t, 1.5 / fs):
+        if run.stop - run.start > 60:
+            out[run] = sosfiltfilt(sos, r[run], axis=0)
+    return out
+
+
+def _acf_time(e: Array, fs: float, min_s: float, max_s: float) -> float:
+    """Lag (s) where the autocorrelation of e first falls below 1/e, within [min_s, max_s]."""
+    x = e - e.mean()
+    if len(x) < 8 or not np.any(x):
+        return min_s
+    n = len(x)
+    spec = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(np.abs(spec) ** 2)[:n]
+    ac /= ac[0]
+    below = np.flatnonzero(ac < math.exp(-1.0))
+    lag = below[0] / fs if len(below) else max_s
+    return float(min(max(lag, min_s), max_s))
+
+
+def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, transfer2: Callable[[Array], Array],
+               motor: MotorSignal | None = None, fit_min_hz: float = 2.0, line_db: float = 6.0,
+               edge_s: float = EDGE_S) -> SensorVibration:
+    """The vibration of one sensor from its recorded ``rec`` and simulated ``sim`` (N, 3) signals
+    at ``t_s`` (N,) where ``mask`` (N,) holds, recorded at ``fs_hz``; ``transfer2(f)`` =
+    |H_obs(f)|² (see the module docstring). The first and last ``edge_s`` of every stretch of the
+    mask are left out (take-off and touchdown: contact transients, not the airframe's vibration)."""
+    t = np.asarray(t_s, float)
+    rec, sim = np.asarray(rec, float), np.asarray(sim, float)
+    r = rec - sim
+    m = _trim_edges(np.asarray(mask, bool), t, fs_hz, edge_s)
+    longest = max((s.stop - s.start for s in runs_of(m, t, 1.5 / fs_hz)), default=0)
+    nper = min(segment_length(fs_hz, 10.0), 2 ** int(math.log2(max(longest, 16))))
+    f, P_res, nseg = welch_runs(r, m, t, fs_hz, nper)
+    if nseg == 0:
+        raise ValueError("no stretch of the flight is long enough to estimate a spectrum")
+    _, P_rec, _ = welch_runs(rec, m, t, fs_hz, nper)
+    _, P_sim, _ = welch_runs(sim, m, t, fs_hz, nper)
+    # the recording's own part of the residual: P_v = P_rec - Re S_rec,sim = (P_res + P_rec - P_sim) / 2
+    P = np.maximum(0.5 * (P_res + P_rec - P_sim), RESIDUAL_FLOOR * P_res)
+    df = f[1] - f[0]
+    half = max(2, int(round(1.0 / df)))
+    floor = _running(P, half, np.median)
+    groups = _lines(f, P, floor, fit_min_hz, line_db)
+    bb = P.copy()
+    lines: list[Line] = []
+    w_hann = 1.5 * df  # the Hann window's equivalent noise bandwidth
+    for sl, ex in groups:
+        bb[sl] = floor[sl]
+        tot = ex.sum(axis=1)
+        fc = float(np.sum(f[sl] * tot) / tot.sum())
+        spread = math.sqrt(max(float(np.sum((f[sl] - fc) ** 2 * tot) / tot.sum()), 0.0))
+        width = max(2.355 * math.sqrt(max(spread ** 2 - (w_hann / 2.355) ** 2, 0.0)), df)
+        h2 = max(float(transfer2(np.array([fc]))[0]), 1e-12)
+        amp = np.sqrt(ex.sum(axis=0) * df / h2)
+        slope, u0, _ = (0.0, 0.0, 0.0)
+        if motor is not None:
+            slope, u0, _ = _track(t, r, m, fs_hz, motor, fc, max(1.0, 2.0 * width))
+        lines.append(Line(fc, amp, width, slope, u0))
+    bb = _running(bb, 2, np.mean)
+    h2 = np.maximum(transfer2(f), 1e-12)
+    psd = bb / h2[:, None]
+    lo = f < fit_min_hz
+    if lo.any() and (~lo).any():
+        ref = psd[np.argmax(~lo)]
+        psd[lo] = ref[None, :] * (f[lo, None] / fit_min_hz) ** 4
+    env = _envelope(t, rec, sim, m, fs_hz, motor, fit_min_hz, bb, f, lines,
+                    lambda fc: float(transfer2(np.array([fc]))[0]))
+    return SensorVibration(f, psd, tuple(lines), env)
+
+
+def _cumulants(x: Array) -> tuple[Array, Array]:
+    """(variance, fourth cumulant) per column of x (N, C)."""
+    x = x - x.mean(axis=0)
+    v = np.mean(x ** 2, axis=0)
+    return v, np.mean(x ** 4, axis=0) - 3.0 * v ** 2
+
+
+def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: MotorSignal | None, f_lo: float,
+              bb: Array, f: Array, lines: list[Line], transfer2_at: Callable[[float], float]) -> Envelope:
+    nq = len(FEATURES)
+    r = rec - sim
+    rb = _bandpass(r, m, t, fs, f_lo)
+    w = max(3, int(round(fs)))  # 1 s
+    kern = np.ones(w) / w
+    p = np.column_stack([np.convolve(rb[:, j] ** 2, kern, mode="same") for j in range(3)])
+    keep = m.copy()
+    for run in runs_of(m, t, 1.5 / fs):  # the filter's and the window's edges
+        keep[run.start:min(run.stop, run.start + w)] = False
+        keep[max(run.start, run.stop - w):run.stop] = False
+    if keep.sum() < 4 * w:
+        return Envelope()
+    ell = np.log(np.maximum(p[keep], 1e-300))  # (n, 3)
+    beta = np.zeros((3, nq))
+    z0, z_sd, z_tau = np.zeros(nq), np.zeros(nq), np.ones(nq)
+    z_lo, z_hi = np.full(nq, -math.inf), np.full(nq, math.inf)
+    e = ell - ell.mean(axis=0)
+    zc = np.zeros((int(keep.sum()), nq))
+    if motor is not None:
+        z = motor.features(t[keep])
+        z0, z_sd = z.mean(axis=0), z.std(axis=0)
+        z_lo, z_hi = z.min(axis=0), z.max(axis=0)
+        use = z_sd > 0
+        zc = z - z0
+        if use.any():
+            X = np.column_stack([np.ones(len(z)), zc[:, use]])
+            coef, *_ = np.linalg.lstsq(X, ell, rcond=None)  # (1 + q, 3)
+            beta[:, use] = 0.5 * coef[1:].T  # p ∝ g²
+            e = ell - X @ coef
+            z_tau = np.array([_acf_time(zc[:, q], fs, 1.0, 60.0) if use[q] else 1.0 for q in range(nq)])
+    # per axis: the kurtosis the broadband part must carry so that broadband + lines show the
+    # measured one (lines are Gaussian-like: their complex Gauss–Markov envelope), then the
+    # random log-amplitude SD that brings 3 E[g⁴]/E[g²]² there
+    sel = f >= f_lo
+    var_bb = np.trapezoid(bb[sel], f[sel], axis=0) if sel.sum() > 1 else np.zeros(3)
+    var_ln = sum((ln.amp ** 2 * float(transfer2_at(ln.f0_hz)) for ln in lines), np.zeros(3)) if lines else np.zeros(3)
+    # the vibration's own fourth cumulant, decomposed like its spectrum (step 1): k4(v) =
+    # (k4(r) + k4(rec) - k4(sim)) / 2 for rec = m + v, sim = m + ε, all independent
+    v_r, k_r = _cumulants(rb[keep])
+    v_a, k_a = _cumulants(_bandpass(rec, m, t, fs, f_lo)[keep])
+    v_s, k_s = _cumulants(_bandpass(sim, m, t, fs, f_lo)[keep])
+    var_v = np.maximum(0.5 * (v_r + v_a - v_s), RESIDUAL_FLOOR * v_r)
+    kurt_v = 3.0 + 0.5 * (k_r + k_a - k_s) / np.where(var_v > 0, var_v, 1.0) ** 2
+    sigma, norm = np.zeros(3), np.ones(3)
+    for j in range(3):
+        gz = np.exp(zc @ beta[j])
+        k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
+        k_meas = float(kurt_v[j])
+        k_bb = 3.0 + (k_meas - 3.0) * ((var_bb[j] + var_ln[j]) / var_bb[j]) ** 2 if var_bb[j] > 0 else 3.0
+        sigma[j] = math.sqrt(max(0.0, math.log(max(k_bb, 1e-9) / (3.0 * k_z)) / 4.0))
+        norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
+    tau = float(np.median([_acf_time(e[:, j], fs, 1.0, 60.0) for j in range(3)]))
+    return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi)
+
+
+def fit_model(t_s: Array, signals: dict[str, tuple[Array, Array]], mask: Array, fs_hz: float,
+              transfer2: dict[str, Callable[[Array], Array]], motor: MotorSignal | None = None,
+              fit_min_hz: float = 2.0, source: str = "") -> VibrationModel:
+    """:func:`fit_sensor` for each sensor in ``signals`` ("accel", "gyro" -> (recorded, simulated))."""
+    parts = {name: fit_sensor(t_s, rec, sim, mask, fs_hz, transfer2[name], motor, fit_min_hz)
+             for name, (rec, sim) in signals.items()}
+    return VibrationModel(parts.get("accel"), parts.get("gyro"), source)
+
+
+__all__ = ["fit_model", "fit_sensor", "welch_runs", "psd_distance_db", "runs_of", "segment_length"]
