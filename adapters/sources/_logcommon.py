@@ -317,6 +317,77 @@ class RecordedImu:
     offset_m: Array = field(default_factory=lambda: np.zeros(3))
 
 
+# ------------------------------------------------------------------ motor outputs
+#: ArduPilot SERVOn_FUNCTION values of the motors: Motor1..8 = 33..40, Motor9..12 = 82..85;
+#: a plane's throttle (70) and left/right throttles (73, 74) when it has no motors
+AP_MOTOR_FUNCTIONS = (*range(33, 41), *range(82, 86))
+AP_THROTTLE_FUNCTIONS = (70, 73, 74)
+#: "Frame: ..." in an ArduCopter's messages -> number of motors (before SERVOn_FUNCTION, 3.5)
+AP_FRAME_MOTORS = {"QUAD": 4, "HEXA": 6, "OCTA": 8, "OCTA_QUAD": 8, "Y6": 6, "TRI": 3, "DODECA_HEXA": 12,
+                   "DECA": 10, "SINGLE": 1, "COAX": 2}
+
+
+def ardupilot_motor_pwm(params: dict[str, float], frame: str | None
+                        ) -> tuple[list[int], list[tuple[float, float]]] | None:
+    """The output channels (1-based) of an ArduPilot vehicle's motors and each one's PWM range:
+    channels whose ``SERVOn_FUNCTION`` is a motor (else a throttle); before 3.5 (no SERVOn_FUNCTION)
+    channels 1..N of the "Frame: ..." message. The range: MOT_PWM_MIN/MAX when set, else the
+    throttle stick's RC3_MIN/MAX (what ArduCopter's motors use then), else SERVOn_MIN/MAX, else
+    1000..2000 µs. None when nothing says which channels drive motors."""
+    funcs = {int(k[5:-9]): int(v) for k, v in params.items()
+             if k.startswith("SERVO") and k.endswith("_FUNCTION") and k[5:-9].isdigit()}
+    chans = sorted(c for c, f in funcs.items() if f in AP_MOTOR_FUNCTIONS)
+    if not chans:
+        chans = sorted(c for c, f in funcs.items() if f in AP_THROTTLE_FUNCTIONS)
+    if not chans and not funcs and frame:
+        n = AP_FRAME_MOTORS.get(frame.strip().split()[0].upper())
+        chans = list(range(1, n + 1)) if n else []
+    if not chans:
+        return None
+    lo, hi = float(params.get("MOT_PWM_MIN", 0.0) or 0.0), float(params.get("MOT_PWM_MAX", 0.0) or 0.0)
+    ranges = []
+    for c in chans:
+        if hi > lo > 0:
+            ranges.append((lo, hi))
+        elif float(params.get("RC3_MAX", 0.0) or 0.0) > float(params.get("RC3_MIN", 0.0) or 0.0) > 0:
+            ranges.append((float(params["RC3_MIN"]), float(params["RC3_MAX"])))
+        elif float(params.get(f"SERVO{c}_MAX", 0.0) or 0.0) > float(params.get(f"SERVO{c}_MIN", 0.0) or 0.0) > 0:
+            ranges.append((float(params[f"SERVO{c}_MIN"]), float(params[f"SERVO{c}_MAX"])))
+        else:
+            ranges.append((1000.0, 2000.0))
+    return chans, ranges
+
+
+def motor_signal_from(t_s: Array, values: Array, ranges: list[tuple[float, float]] | None, kind: str,
+                      source: str) -> Any:
+    """A :class:`agisim_replay.core.vibration.MotorSignal` from (N,) times and (N, M) values
+    (PWM with ``ranges`` -> 0..1, or already normalised / rev/s with ``ranges`` None), time-ordered,
+    duplicates and non-finite rows dropped, channels never driven (all <= 0) left out; None with
+    fewer than two rows or no channel left."""
+    from agisim_replay.core.vibration import MotorSignal
+
+    t = np.asarray(t_s, float)
+    v = np.asarray(values, float).reshape(len(t), -1)
+    driven = np.any(v > 0, axis=0)  # a channel that is never driven (0 µs, 0 rpm) is no motor
+    if not driven.any():
+        return None
+    v = v[:, driven]
+    if ranges is not None:
+        ranges = [r for r, d in zip(ranges, driven, strict=True) if d]
+        lo = np.array([r[0] for r in ranges])
+        hi = np.array([r[1] for r in ranges])
+        v = np.clip((v - lo) / (hi - lo), 0.0, 1.0)
+    ok = np.isfinite(t) & np.all(np.isfinite(v), axis=1)
+    t, v = t[ok], v[ok]
+    o = np.argsort(t, kind="stable")
+    t, v = t[o], v[o]
+    keep = np.r_[True, np.diff(t) > 0]
+    t, v = t[keep], v[keep]
+    if len(t) < 2:
+        return None
+    return MotorSignal(t, v, kind, source)
+
+
 # ------------------------------------------------------------------ local positions
 def local_origin(name: str, stream: str, opts: LogOptions, notes: list[str]) -> tuple[float, float, float]:
     """The reference (lat deg, lon deg, alt m AMSL) of a log whose position is local only: the
@@ -808,6 +879,11 @@ class LogSource(TruthSource):
 
     def recorded_imus(self) -> list[RecordedImu]:
         return []
+
+    def motor_signal(self) -> Any:
+        """The log's motor outputs (:class:`agisim_replay.core.vibration.MotorSignal`) for the
+        vibration model's lines and envelope, or None when the log has none (the default)."""
+        return None
 
     def violent_instants(self) -> Array:
         """Instants where any recorded IMU saturates or feels an impact (no detection there)."""

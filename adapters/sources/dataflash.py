@@ -502,6 +502,43 @@ class DataflashSource(lc.LogSource):
                 add(name, df.table(name, cols), k)
         return out
 
+    def motor_signal(self) -> Any:
+        """Motor outputs for the vibration model: ``ESC`` telemetry RPM (rev/s) where logged, else
+        the motor channels of ``RCOU`` (PWM normalised to 0..1, :func:`_logcommon.ardupilot_motor_pwm`);
+        None without either. Read once (the log stays open until the source closes)."""
+        if hasattr(self, "_motor"):
+            return self._motor
+        self._motor: Any = None
+        esc = self.df.table("ESC") if self.df.has("ESC") else {}
+        if esc and "RPM" in esc and "Instance" in esc and np.any(esc["RPM"] > 0):
+            t, inst = _t(esc), esc["Instance"].astype(int)
+            ids = np.unique(inst)
+            base = t[inst == ids[0]]
+            cols = [np.interp(base, t[inst == i], esc["RPM"][inst == i] / 60.0) for i in ids]
+            self._motor = lc.motor_signal_from(base, np.column_stack(cols), None, "rev_s",
+                                               f"ESC RPM ({len(ids)} ESCs)")
+            return self._motor
+        rc = self.df.table("RCOU") if self.df.has("RCOU") else {}
+        if not rc:
+            return None
+        frame = None
+        msg = self.df.table("MSG", ["Message"])
+        for m in msg.get("Message", []):
+            text = m.split(b"\0", 1)[0].decode("ascii", "replace")
+            if text.startswith("Frame: "):
+                frame = text[7:]
+                break
+        found = lc.ardupilot_motor_pwm(self.params, frame)
+        if found is None:
+            return None
+        chans, ranges = found
+        cols = [f"C{c}" for c in chans]
+        if not all(c in rc for c in cols):
+            return None
+        self._motor = lc.motor_signal_from(_t(rc), np.column_stack([rc[c] for c in cols]), ranges, "throttle",
+                                           f"RCOU {', '.join(cols)} (PWM {ranges[0][0]:g}..{ranges[0][1]:g} µs)")
+        return self._motor
+
     def parameters(self) -> dict[str, float]:
         return dict(self.params)
 

@@ -69,6 +69,7 @@ _WANT: dict[str, tuple[str, ...]] = {
     "SCALED_IMU3": ("time_boot_ms", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"),
     "HIGHRES_IMU": ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro"),
     "HEARTBEAT": ("autopilot", "type"),
+    "SERVO_OUTPUT_RAW": ("time_usec", *(f"servo{i}_raw" for i in range(1, 17))),
 }
 #: messages whose time field is on the autopilot's boot clock, and its scale to seconds
 _BOOT_FIELD = {
@@ -485,6 +486,24 @@ class TlogSource(lc.LogSource):
                                       float(lg) if ap and lg else None,
                                       float(la) if ap and la else None, off))
         return out
+
+    def motor_signal(self) -> Any:
+        """Motor outputs for the vibration model: the motor channels of ``SERVO_OUTPUT_RAW``
+        (ArduPilot's SERVOn_FUNCTION, PWM normalised to 0..1), received times moved onto the boot clock; None
+        without them."""
+        tab = self.tl.msgs.get("SERVO_OUTPUT_RAW")
+        if tab is None or len(tab["_t_us"]) < 2 or self.autopilot != 3:
+            return None
+        found = lc.ardupilot_motor_pwm(self.params, None)
+        if found is None:
+            return None
+        chans, ranges = found
+        t = self._rx_t("SERVO_OUTPUT_RAW")
+        vals = np.column_stack([tab[f"servo{c}_raw"] for c in chans if c <= 16])
+        if vals.shape[1] != len(chans):
+            return None
+        return lc.motor_signal_from(t, vals, ranges, "throttle",
+                                    f"SERVO_OUTPUT_RAW servo{', servo'.join(map(str, chans))}")
 
     def parameters(self) -> dict[str, float]:
         return dict(self.params)

@@ -55,7 +55,8 @@ from ._columns import Columns
 _TOPICS = ["vehicle_attitude", "vehicle_local_position", "vehicle_global_position",
            "vehicle_gps_position", "sensor_combined", "gimbal_device_attitude_status", "estimator_status",
            "vehicle_attitude_groundtruth", "vehicle_local_position_groundtruth",
-           "vehicle_global_position_groundtruth", "estimator_selector_status"]
+           "vehicle_global_position_groundtruth", "estimator_selector_status",
+           "actuator_motors", "esc_status"]
 _ABSOLUTE_US = 1e15  #: µs timestamps above this (2001-09) are Unix time, not boot time
 
 
@@ -468,6 +469,28 @@ class UlogSource(lc.LogSource):
         keep = order[np.r_[True, np.diff(t[order]) > 0]]
         off = np.array([self.params.get(f"EKF2_IMU_POS_{a}", 0.0) for a in "XYZ"], dtype=float)
         return [lc.RecordedImu("sensor_combined", t[keep], gyr[keep], acc[keep], None, None, off)]
+
+    def motor_signal(self) -> Any:
+        """Motor outputs for the vibration model: ``esc_status`` RPM (rev/s) where the ESCs report
+        it, else ``actuator_motors`` control[] (0..1 thrust commands, NaN = unused motor); None
+        without either (older logs: ``actuator_outputs`` does not say which outputs are motors)."""
+        es = self.topics.get("esc_status")
+        if es is not None and "esc_count" in es and len(es["timestamp"]) > 1:
+            n = int(np.max(es["esc_count"]))
+            cols = [f"esc[{i}].esc_rpm" for i in range(n)]
+            if n > 0 and all(c in es for c in cols):
+                rpm = np.column_stack([es[c] for c in cols]).astype(float)
+                if np.any(rpm > 0):
+                    return lc.motor_signal_from(self._t(es), rpm / 60.0, None, "rev_s", f"esc_status RPM ({n} ESCs)")
+        am = self.topics.get("actuator_motors")
+        if am is not None and len(am["timestamp"]) > 1:
+            cols = [k for k in sorted((k for k in am if k.startswith("control[")), key=lambda k: int(k[8:-1]))
+                    if np.any(np.isfinite(am[k]))]
+            if cols:
+                u = np.column_stack([am[c] for c in cols]).astype(float)
+                return lc.motor_signal_from(self._t(am), np.nan_to_num(u, nan=0.0), None, "throttle",
+                                            f"actuator_motors control[0..{len(cols) - 1}]")
+        return None
 
     def parameters(self) -> dict[str, float]:
         return dict(self.params)
