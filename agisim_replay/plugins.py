@@ -161,6 +161,8 @@ class ImuSink(ABC):
 SOURCES: dict[str, tuple[str, str, str]] = {
     "synthetic:": ("agisim_replay.adapters.sources.synthetic:SyntheticSource", "",
                    "built-in analytic motions: static, straight, turn (?lat=&lon=&h=&speed=...)"),
+    "motion:": ("agisim_replay.adapters.sources.motion:MotionSource", "",
+                "scripted flight: motion:FILE.toml (or .csv) of an initial state and command segments"),
     ".csv": ("agisim_replay.adapters.sources.csv_truth:CsvTruthSource", "",
              "CSV platform truth (t_s, lat_rad, lon_rad, h_m, vn/ve/vd_mps, roll/pitch/yaw_rad)"),
     ".tlog": ("agisim_replay.adapters.sources.tlog:TlogSource", "pymavlink",
