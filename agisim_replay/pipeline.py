@@ -24,6 +24,7 @@ from .core.imu_errors import ImuErrorModel, apply_errors, build_model, initial_c
 from .core.imu_presets import preset
 from .core.jit import kernel
 from .core.kinematics import exact_rates, integrate_lobatto, interior_node_times, paper_kinematics
+from .core.sensing import SensingStage
 from .core.sensor_presets import sensor_setup
 from .core.sensors import SensorStream
 from .core.trajectory import HeldTrajectory
@@ -93,6 +94,15 @@ class RunConfig:
     #: magnetometer, barometer, airspeed: {"mag": {"preset": ..., options}, "baro": ..., "airspeed":
     #: ...}; a table enables its sensor on every IMU instance (core.sensors, core.sensor_presets)
     sensors: dict[str, Any] = field(default_factory=dict)
+    #: airframe vibration (agisim_replay.sensing_config): "none", "fit", "psd:FILE.csv",
+    #: "model:FILE.toml", or an inline model table; on every IMU instance
+    vibration: str | dict[str, Any] = "none"
+    #: the sensor's front end (core.frontend): "none" (ideal interval averages), "icm-42688-p", "bmi088"
+    front_end: str = "none"
+    #: how the host reads the front end: "integrate" (PX4 sensor_combined) or "sample"
+    front_end_mode: str = "integrate"
+    #: options of the front-end preset (e.g. odr_hz, ui_bw_div, ui_order)
+    front_end_options: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Check values; raise UsageError naming the offending field."""
@@ -117,11 +127,15 @@ class RunConfig:
             raise UsageError("imus ([[imu]] tables) must be a list of tables")
         if not isinstance(self.sensors, dict):
             raise UsageError("sensors must be a table ([sensors.mag], [sensors.baro], [sensors.airspeed])")
+        if self.front_end_mode not in ("integrate", "sample"):
+            raise UsageError(f"front_end_mode must be 'integrate' or 'sample', got {self.front_end_mode!r}")
+        if not isinstance(self.front_end_options, dict):
+            raise UsageError("front_end_options must be a table")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, TOML/JSON-able dict of the effective configuration. Keys added after the first
-        release (imus, autopilot_imu, lead_in_s, sensors) appear only when set away from their
-        defaults, so the record of a run that does not use them is what it always was."""
+        release (imus, autopilot_imu, lead_in_s, sensors, vibration, front_end, front_end_mode,
+        front_end_options) appear only when set away from their defaults, so the record of a run that does not use them is what it always was."""
         out = dataclasses.asdict(self)
         for key, default in _LATER_DEFAULTS.items():
             if out.get(key) == default:
@@ -130,7 +144,9 @@ class RunConfig:
 
 
 #: RunConfig fields added later, with the defaults that to_dict() leaves out
-_LATER_DEFAULTS: dict[str, Any] = {"imus": [], "autopilot_imu": "body", "lead_in_s": None, "sensors": {}}
+_LATER_DEFAULTS: dict[str, Any] = {"imus": [], "autopilot_imu": "body", "lead_in_s": None, "sensors": {},
+                                   "vibration": "none", "front_end": "none", "front_end_mode": "integrate",
+                                   "front_end_options": {}}
 
 
 def make_geometry(opts: dict[str, Any]) -> GimbalGeometry:
@@ -253,6 +269,8 @@ class _Imu:
         self.err = initial_carry(self.model)
         self.gnss = gnss
         self.sensors: SensorStream | None = None if sensors is None else SensorStream(sensors, spec.seed, spec.stream)
+        #: vibration and front end (core.sensing), after kinematics and before the error model
+        self.sensing: SensingStage | None = None
         self.acc: Array = np.zeros(7)  # decimation: base samples summed, then dv (3), dtheta (3)
         self.samples = 0
 
@@ -303,6 +321,7 @@ class Simulation:
         self.lead_in_n = -(-self.lead_in_n // coarsest) * coarsest  # whole periods of every IMU
         self.lead_in_s = self.lead_in_n * self.dt_s
         self.lead_in_state = ""  # "rest" or "straight flight" once the lead-in has run
+        own_source = source is None
         if source is None:
             source = make_run_source(config, [i.model.params for i in self.imus], self.plan.grid_rate_hz)
         self.source = source
@@ -310,6 +329,30 @@ class Simulation:
         self.gnss = self.imus[0].gnss
         #: facts learnt while the run goes (RunInfo.report): the gimbal's limit counts
         self.report: dict[str, Any] = {}
+        # vibration and the sensor's front end: one model (a fit is made once), a stage per IMU
+        # instance in its own seed stream at its own rate
+        from .sensing_config import sensing_stages
+
+        try:
+            stages = sensing_stages(config, source, [(i.spec.rate_hz, i.spec.seed, i.spec.stream) for i in self.imus])
+            for imu, stage in zip(self.imus, stages, strict=True):
+                imu.sensing = stage
+                if stage is None:
+                    continue
+                if self.closed_loop:
+                    raise UsageError(f"gimbal profile {config.gimbal!r} is closed-loop: vibration and a sensor front "
+                                     "end are not modelled inside its control loop (use an open-loop profile)")
+                if stage.needs_nodes and config.kinematics != "exact":
+                    raise UsageError("the sensor front end needs kinematics 'exact' (it evaluates the truth inside "
+                                     "each interval)")
+                if stage.needs_nodes and imu.ratio != 1:
+                    raise UsageError(f"IMU {imu.name!r}: the sensor front end needs the IMU at the run's grid rate "
+                                     f"{self.plan.grid_rate_hz:g} Hz (it is at {imu.spec.rate_hz:g} Hz)")
+        except BaseException:
+            if own_source:  # a source the caller passed in is the caller's to close
+                source.close()
+            raise
+        self._needs_nodes = any(i.sensing is not None and i.sensing.needs_nodes for i in self.imus)
 
     def run_info(self, t0_ns: int, name: str | None = None) -> RunInfo:
         """The RunInfo of instance ``name`` (default: the primary) for a stream of epoch ``t0_ns``
@@ -350,6 +393,8 @@ class Simulation:
                 m.exact = m.paper = None
             for imu in self.imus:
                 imu.restart_groups()
+                if imu.sensing is not None:
+                    imu.sensing.restart()
             started = False
             t_a: float | None = None
             k_done = 0  # last grid index whose interval has been emitted (0 = none)
@@ -432,19 +477,21 @@ class Simulation:
             t_end + shift[0], t0_ns - shift[1] if t0_ns >= shift[1] else t0_ns)
         out: list[ImuChunk] = []
         for imu in self.imus:
-            true, imu_truth, plat, ang, extra, closed = results[id(imu.mount)]
+            true, imu_truth, plat, ang, extra, closed, nodes = results[id(imu.mount)]
             if imu.ratio == 1:
                 rows: Any = slice(None)
                 if closed is not None and imu is self._loop_imu:
                     meas, imu.err = closed
                 else:
-                    meas, imu.err = apply_errors(true, imu.dt_s, imu.model, imu.err)
+                    sensed = true if imu.sensing is None else imu.sensing.apply(t_end, true, nodes)
+                    meas, imu.err = apply_errors(sensed, imu.dt_s, imu.model, imu.err)
                 t_s = t_out
             else:
                 rows, true = self._decimate(imu, ks, true)
                 if len(rows) == 0:
                     continue
-                meas, imu.err = apply_errors(true, imu.dt_s, imu.model, imu.err)
+                sensed = true if imu.sensing is None else imu.sensing.apply(t_end[rows], true)
+                meas, imu.err = apply_errors(sensed, imu.dt_s, imu.model, imu.err)
                 t_s = t_out[rows]
                 imu_truth, plat, ang = _take_pose(imu_truth, rows), _take_pose(plat, rows), ang[rows]
                 extra = {k: v[rows] for k, v in extra.items()}
@@ -467,7 +514,9 @@ class Simulation:
         return out
 
     def _mount_blocks(self, piece: Trajectory, t_end: Array, stream_t0: float) -> dict[int, tuple[Any, ...]]:
-        """(true, IMU truth, platform truth, angles, extra, closed-loop (meas, carry) or None) per chain."""
+        """(true, IMU truth, platform truth, angles, extra, closed-loop (meas, carry) or None, the truth
+        at the Lobatto nodes ((start, interior, end) of f and of omega, with a front end) or None) per
+        chain."""
         dt = self.dt_s
         res: dict[int, tuple[Any, ...]] = {}
         open_mounts = []
@@ -477,7 +526,7 @@ class Simulation:
                 assert loop is not None
                 true, imu, plat, ang, meas, loop_err, extra = self.profile.step_block(  # type: ignore[attr-defined]
                     piece, t_end, stream_t0, dt, loop.model, loop.err)
-                res[id(m)] = (true, imu, plat, ang, extra, (meas, loop_err))
+                res[id(m)] = (true, imu, plat, ang, extra, (meas, loop_err), None)
             else:
                 open_mounts.append(m)
         if not open_mounts:
@@ -501,8 +550,9 @@ class Simulation:
                 m.exact = (f_end[-1].copy(), w_end[-1].copy())
                 if plat_truth is None:
                     plat_truth = earth.state_pose_truth(st.take(end))
+                nodes = ((f_start, f[: 2 * n], f_end), (w_start, w[: 2 * n], w_end)) if self._needs_nodes else None
                 res[id(m)] = (ImuSignals(dv / dt, dth / dt, dv, dth), earth.state_pose_truth(imu.take(end)),
-                              plat_truth, ang.theta_rad[end], {}, None)
+                              plat_truth, ang.theta_rad[end], {}, None, nodes)
         else:
             st = piece.state(t_end)
             plat = geo_pose_from_state(st)
@@ -516,7 +566,7 @@ class Simulation:
                 f, w = paper_kinematics(imu_geo.C_b_e, v, r, (pc.imu_C_e, pc.imu_v_e, pc.imu_r_e), dt)
                 m.paper = _PaperCarry(carry, imu_geo.C_b_e[-1], v[-1], r[-1])
                 res[id(m)] = (ImuSignals(f, w, f * dt, w * dt), earth.pose_truth(*imu_geo.as_tuple()), plat_truth,
-                              ang, {}, None)
+                              ang, {}, None, None)
         return res
 
     def _decimate(self, imu: _Imu, ks: Array, true: ImuSignals) -> tuple[Array, ImuSignals]:
@@ -579,15 +629,17 @@ def _group_sums(inc, ends, acc, out):  # pragma: no cover - compiled
             j += 1
 
 
-def simulate(source: str | TruthSource, **config_fields: Any) -> ImuChunk:
-    """Run the whole pipeline in memory and return every sample concatenated (tests, notebooks)."""
+def simulate(source: str | TruthSource, *, keep_open: bool = False, **config_fields: Any) -> ImuChunk:
+    """Run the whole pipeline in memory and return every sample concatenated (tests, notebooks);
+    ``keep_open``: leave a source object open for the caller (who simulates it again)."""
     spec = source if isinstance(source, str) else getattr(source, "spec", "<source>")
     cfg = RunConfig(source=spec, **config_fields)
     sim = Simulation(cfg, None if isinstance(source, str) else source)
     try:
         chunks = list(sim.chunks())
     finally:
-        sim.source.close()
+        if isinstance(source, str) or not keep_open:
+            sim.source.close()
     if not chunks:
         raise InputError("the source produced no IMU samples (too short, or outside --start/--duration)")
     return concat_chunks(chunks)

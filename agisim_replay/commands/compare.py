@@ -45,6 +45,28 @@ x-y plane, which lift along z never gives) are left out: impacts are not flight.
 
 ``gyro_delay_s`` is a diagnostic: the delay of the recorded gyro against the simulation
 (within ±50 ms) that would maximise their correlation; the statistics are not shifted.
+
+Vibration and the sensor's front end (the run options ``--vibration``, ``--front-end``,
+``--front-end-mode``, ``--front-end-opt``, ``--seed``): the simulated IMU carries them (the IMU
+error model stays ``none``). ``--vibration fit`` first compares without vibration, fits the
+residual (recorded − simulated, the simulation after the vehicle's low-pass, unfiltered
+otherwise) in the air (:mod:`agisim_replay.core.vibration_fit`), then compares again with the
+fitted vibration; ``--vibration-out FILE.toml`` writes the model (``--vibration model:FILE.toml``
+replays it). Every run of compare also reports, from the signals before the common low-pass:
+
+* ``psd_db`` per axis in the air: mean |10·log10(PSD_sim / PSD_rec)| over the Welch bins (~2.5 s
+  segments) from 2 Hz to the recorded Nyquist frequency, over steady flight (in the air for at
+  least 5 s either side: take-off and landing are transients, not vibration);
+* ``hover``: the RMS (about the mean) and kurtosis (3 for a Gaussian) of the specific force
+  along x and y, recorded and simulated, in steady flight holding position and attitude (logged
+  ground speed below 1 m/s, climb rate below 0.5 m/s, 2 s RMS of the angular rate below
+  0.5 rad/s: in a fast manoeuvre the simulated horizontal specific force carries g·θ that the
+  navigation solution's smoothed velocity does not cancel, up to 0.7 m/s² at 7 rad/s on a
+  shared log); ``band_*`` the same for the signals high-passed at 2 Hz (4-pole, zero-phase: the
+  vibration band);
+* ``vibration`` (with ``--vibration``): the model's provenance and ``residual_psd_db``: the same
+  distance between the simulated vibration (simulated with − without it) and the recorded
+  residual (recorded − simulated without it), per sensor and axis in the air.
 """
 
 from __future__ import annotations
@@ -98,6 +120,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-gap", type=float, dest="max_gap_s", metavar="S", help="longest gap inside a segment")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", help="origin of a log whose position is local only")
     parser.add_argument("--source-opt", action="append", default=[], metavar="KEY=VALUE", help="any source option")
+    v = parser.add_argument_group("vibration and front end of the simulated IMU")
+    v.add_argument("--vibration", default="none", metavar="SPEC",
+                   help="none (default), fit (fit the residual of this log), psd:FILE.csv, model:FILE.toml")
+    v.add_argument("--vibration-out", metavar="FILE.toml", help="write the vibration model used (e.g. the fit)")
+    v.add_argument("--front-end", default="none", metavar="NAME", help="none (default), icm-42688-p, bmi088")
+    v.add_argument("--front-end-mode", default="integrate", choices=["integrate", "sample"],
+                   help="how the host reads the front end (default integrate, as PX4's sensor_combined)")
+    v.add_argument("--front-end-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="front-end preset option, e.g. odr_hz=2000")
+    v.add_argument("--seed", type=int, default=0, help="random seed of the vibration (default 0)")
 
 
 @dataclass
@@ -111,6 +143,16 @@ class Aligned:
     acc_sim: np.ndarray
     air: np.ndarray  # bool
     ground: np.ndarray  # bool
+    #: the same signals before the common low-pass (simulated: after the vehicle's low-pass), the
+    #: simulation without vibration, and the logged horizontal speed and climb rate (m/s)
+    gyro_rec_raw: np.ndarray
+    gyro_sim_raw: np.ndarray
+    acc_rec_raw: np.ndarray
+    acc_sim_raw: np.ndarray
+    gyro_truth_raw: np.ndarray
+    acc_truth_raw: np.ndarray
+    speed_h: np.ndarray
+    climb: np.ndarray
 
 
 def _butter_causal(x: np.ndarray, fs: float, fc: float | None) -> np.ndarray:
@@ -176,25 +218,36 @@ def recorded_rate_hz(imu: Any) -> float:
     return _median_rate(t) if len(t) > 1 else 0.0
 
 
-def align(source: Any, imu: Any, *, lowpass_hz: float = 5.0, rate_hz: float | None = None,
-          air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[Aligned, dict[str, Any]]:
-    """Simulate from ``source`` and put both signals on ``imu``'s instants (see module doc)."""
-    from ..pipeline import simulate
+def sim_rate(imu: Any, rate_hz: float | None = None) -> float:
+    """The simulation rate of a comparison: ``rate_hz``, else max(200, 4x the recorded rate), <= 1 kHz."""
+    return float(rate_hz) if rate_hz else float(min(max(200.0, 4.0 * recorded_rate_hz(imu)), 1000.0))
 
-    rate = float(rate_hz) if rate_hz else float(min(max(200.0, 4.0 * recorded_rate_hz(imu)), 1000.0))
+
+def align(source: Any, imu: Any, *, lowpass_hz: float = 5.0, rate_hz: float | None = None,
+          air_height_m: float = 1.0, air_speed_mps: float = 1.0,
+          run: dict[str, Any] | None = None) -> tuple[Aligned, dict[str, Any]]:
+    """Simulate from ``source`` and put both signals on ``imu``'s instants (see module doc);
+    ``run``: further run options of the simulation (vibration, front end, seed)."""
+    rate = sim_rate(imu, rate_hz)
     geometry = {"l_gPgT_gP": [0.0, 0.0, 0.0], "l_gTgR_gT": [0.0, 0.0, 0.0],
                 "l_gRbI_gR": [float(v) for v in imu.offset_m]}
-    ch = simulate(source, gimbal="off", imu="none", kinematics="exact", imu_rate_hz=rate,
-                  geometry=geometry, quiet=True)
-    return align_chunk(ch, ch.true, rate, imu, getattr(source, "nav", None), lowpass_hz=lowpass_hz,
-                       air_height_m=air_height_m, air_speed_mps=air_speed_mps)
+    from ..pipeline import simulate
+
+    ch = simulate(source, keep_open=True, gimbal="off", imu="none", kinematics="exact", imu_rate_hz=rate,
+                  geometry=geometry, quiet=True, **(run or {}))
+    # the simulated IMU (meas: with vibration and front end when asked; the error model is "none")
+    return align_chunk(ch, ch.meas, rate, imu, getattr(source, "nav", None), lowpass_hz=lowpass_hz,
+                       air_height_m=air_height_m, air_speed_mps=air_speed_mps, truth=ch.true)
 
 
 def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpass_hz: float = 5.0,
-                air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[Aligned, dict[str, Any]]:
+                air_height_m: float = 1.0, air_speed_mps: float = 1.0,
+                truth: Any = None) -> tuple[Aligned, dict[str, Any]]:
     """Put ``signals`` (``ch.true`` or ``ch.meas``: ImuSignals of the run ``ch``, simulated at
     ``rate`` Hz) and the recorded ``imu`` on the recorded instants; ``nav`` is the log's
-    navigation solution (None: the run's platform truth gives height and speed).
+    navigation solution (None: the run's platform truth gives height and speed); ``truth``: the
+    same run's motion alone (ImuSignals without vibration; default ``signals``), which tells the
+    air from the ground and gives the ``*_truth_raw`` signals.
 
     Rates, windows and filters come from each stretch (median step), never from the whole
     span: a stretch is a run of recorded samples without a step above ``GAP_STEPS`` median
@@ -210,6 +263,10 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
     t_sim = ch.t_s - 0.5 * dt  # interval averages belong to the interval's middle
     gyro_sim = _per_run(signals.omega_ibI_bI, t_sim, dt, imu.lpf_gyro_hz, rate)
     acc_sim = _per_run(signals.f_ibI_bI, t_sim, dt, imu.lpf_accel_hz, rate)
+    vibrating = truth is not None and truth is not signals
+    if vibrating:  # the same simulation without vibration and front end (the motion alone)
+        gyro_true = _per_run(truth.omega_ibI_bI, t_sim, dt, imu.lpf_gyro_hz, rate)
+        acc_true = _per_run(truth.f_ibI_bI, t_sim, dt, imu.lpf_accel_hz, rate)
     # recorded instants covered by the simulation (not across a segment gap), and which run
     runs = _runs(t_sim, 1.5 * dt)
     starts = np.array([t_sim[r][0] for r in runs])
@@ -234,12 +291,18 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
     g_rec, a_rec = gyr_raw.copy(), acc_raw.copy()
     g_sim = interp_linear(t_sim, gyro_sim, t)
     a_sim = interp_linear(t_sim, acc_sim, t)
+    g_true = interp_linear(t_sim, gyro_true, t) if vibrating else g_sim
+    a_true = interp_linear(t_sim, acc_true, t) if vibrating else a_sim
+    raw = {"gyro_rec_raw": g_rec.copy(), "gyro_sim_raw": g_sim.copy(), "acc_rec_raw": a_rec.copy(),
+           "acc_sim_raw": a_sim.copy(), "gyro_truth_raw": g_true.copy(), "acc_truth_raw": a_true.copy()}
     if nav is not None:  # the logged height and speed (the fit's height follows ∫v)
         h = np.interp(t, nav.pos.t_s, nav.pos.values[:, 2])
         speed = np.interp(t, nav.vel.t_s, np.linalg.norm(nav.vel.values, axis=1))
+        v_n = np.column_stack([np.interp(t, nav.vel.t_s, nav.vel.values[:, j]) for j in range(3)])
     else:
         h = np.interp(t, t_sim, ch.platform.h_m)
         speed = np.interp(t, t_sim, np.linalg.norm(ch.platform.v_n, axis=1))
+        v_n = np.column_stack([np.interp(t, t_sim, ch.platform.v_n[:, j]) for j in range(3)])
     from scipy.ndimage import minimum_filter1d
 
     fc = min(lowpass_hz, 0.4 * fs_rec) if lowpass_hz and lowpass_hz > 0 else None
@@ -247,6 +310,7 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
     air = np.zeros(len(t), bool)
     change = np.zeros(len(t), bool)
     h_ground_t = np.empty(len(t))
+    g_motion = g_true.copy() if vibrating else g_sim  # what tells a turn: the motion, not its vibration
     for r in stretches:
         n = r.stop - r.start
         fs = _median_rate(t[r]) if n > 1 else fs_rec
@@ -255,14 +319,14 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
             keep[r] = True
         elif n >= 16:
             b, a = butter(2, min(fc, 0.4 * fs) / (0.5 * fs))
-            for arr in (g_rec, g_sim, a_rec, a_sim):
+            for arr in (g_rec, g_sim, a_rec, a_sim, *((g_motion,) if vibrating else ())):
                 arr[r] = filtfilt(b, a, arr[r], axis=0, padlen=min(n - 1, 30))
             keep[r] = True
         # air / ground from the navigation solution; ground level: the lowest height within
         # +-30 s (baro/GPS heights drift over minutes)
         h_ground_t[r] = minimum_filter1d(h[r], size=max(1, int(round(60.0 * fs))) | 1, mode="nearest")
         win = max(1, int(round(2.0 * fs)))
-        turning = np.sqrt(_moving_mean(np.sum(g_sim[r] ** 2, axis=1), win)) > AIR_RATE
+        turning = np.sqrt(_moving_mean(np.sum(g_motion[r] ** 2, axis=1), win)) > AIR_RATE
         air_r = (h[r] - h_ground_t[r] > air_height_m) | (speed[r] > air_speed_mps) | turning
         air[r] = _drop_short(air_r, t[r], 2.0)
         change[r] = np.r_[False, air[r][1:] != air[r][:-1]]
@@ -270,7 +334,8 @@ def align_chunk(ch: Any, signals: Any, rate: float, imu: Any, nav: Any, *, lowpa
     margin = _grow(change, t, 1.0, 1.0)
     sat = violent_mask(gyr_raw, acc_raw)  # saturated or an impact: excluded with a margin
     excluded = _grow(sat, t, 1.0, 2.0) | margin | ~keep
-    al = Aligned(t, g_rec, g_sim, a_rec, a_sim, air & ~excluded, ~air & ~excluded)
+    al = Aligned(t, g_rec, g_sim, a_rec, a_sim, air & ~excluded, ~air & ~excluded, **raw,
+                 speed_h=np.hypot(v_n[:, 0], v_n[:, 1]), climb=-v_n[:, 2])
     n_unusable = len(np.asarray(imu.t_s)) - len(t_all)
     meta = {"sim_rate_hz": rate, "lowpass_hz": fc, "recorded_rate_hz": fs_rec,
             "gyro_delay_s": _gyro_delay(al),
@@ -323,14 +388,160 @@ def _stats(rec: np.ndarray, sim: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def statistics(al: Aligned) -> dict[str, Any]:
-    """The stable JSON body: {"gyro": {"air": {...}, "ground": {...}}, "accel": {...}}."""
-    return {
+PSD_MIN_HZ = 2.0  #: lower edge of the PSD distances (below it the residual is the navigation solution's error)
+PSD_SEGMENT_S = 2.5  #: Welch segment of the PSD distances (~0.4 Hz bins; ~100 segments in 4 min of air)
+
+
+def _psd_db(t: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray, fs: float) -> list[float | None]:
+    """mean |10 log10(PSD_a / PSD_b)| per axis over PSD_MIN_HZ .. fs/2 (Welch over the runs of mask)."""
+    from ..core.vibration_fit import psd_distance_db, segment_length, welch_runs
+
+    n = segment_length(fs, PSD_SEGMENT_S)
+    f, Pa, na = welch_runs(a, mask, t, fs, n)
+    _, Pb, nb = welch_runs(b, mask, t, fs, n)
+    if na == 0 or nb == 0:
+        return [None, None, None]
+    return psd_distance_db(f, Pa, Pb, PSD_MIN_HZ, 0.5 * fs)
+
+
+def statistics(al: Aligned, fs_hz: float | None = None) -> dict[str, Any]:
+    """The stable JSON body: {"gyro": {"air": {...}, "ground": {...}}, "accel": {...}}; with the
+    recorded rate ``fs_hz`` the air statistics carry ``psd_db`` (see the module docstring)."""
+    out = {
         "gyro": {"air": _stats(al.gyro_rec[al.air], al.gyro_sim[al.air]),
                  "ground": _stats(al.gyro_rec[al.ground], al.gyro_sim[al.ground])},
         "accel": {"air": _stats(al.acc_rec[al.air], al.acc_sim[al.air]),
                   "ground": _stats(al.acc_rec[al.ground], al.acc_sim[al.ground])},
     }
+    if fs_hz is not None:
+        for kind, rec, sim in (("gyro", al.gyro_rec_raw, al.gyro_sim_raw), ("accel", al.acc_rec_raw, al.acc_sim_raw)):
+            for ax, v in zip(AXES, _psd_db(al.t_s, sim, rec, flight_mask(al), fs_hz), strict=True):
+                out[kind]["air"][ax]["psd_db"] = v
+    return out
+
+
+def flight_mask(al: Aligned) -> np.ndarray:
+    """Steady flight: in the air for at least EDGE_S (5 s) either side (take-off and landing are
+    transients: spool-up, ground effect, contact), the samples the vibration fit uses."""
+    from ..core.vibration_fit import EDGE_S
+
+    return al.air & ~_grow(~al.air, al.t_s, EDGE_S, EDGE_S)
+
+
+HOVER_RATE = 0.5  #: rad/s, 2 s RMS of the simulated motion's angular rate below which a copter holds its attitude
+
+
+def hover_mask(al: Aligned, speed_mps: float = 1.0, climb_mps: float = 0.5, rate_rps: float = HOVER_RATE) -> np.ndarray:
+    """Hover: steady flight (:func:`flight_mask`) holding position and attitude: the logged ground
+    speed below ``speed_mps``, the climb rate below ``climb_mps``, the 2 s RMS of the simulated
+    angular rate (the navigation solution's) below ``rate_rps``."""
+    fs = 1.0 / float(np.median(np.diff(al.t_s))) if len(al.t_s) > 1 else 1.0
+    win = max(1, int(round(2.0 * fs)))
+    rate = np.sqrt(np.convolve(np.sum(al.gyro_truth_raw ** 2, axis=1), np.ones(win) / win, mode="same"))
+    return flight_mask(al) & (al.speed_h < speed_mps) & (np.abs(al.climb) < climb_mps) & (rate < rate_rps)
+
+
+def _highpass(x: np.ndarray, mask: np.ndarray, t: np.ndarray, fs: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+
+    from ..core.vibration_fit import runs_of
+
+    out = np.full_like(x, np.nan)
+    sos = butter(4, PSD_MIN_HZ, btype="highpass", fs=fs, output="sos")
+    for r in runs_of(np.ones(len(t), bool), t, 1.5 / fs):
+        if r.stop - r.start > 60:
+            out[r] = sosfiltfilt(sos, x[r], axis=0)
+    return out
+
+
+def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
+    """RMS about the mean and kurtosis of f_x, f_y in hover, recorded and simulated, whole band and
+    high-passed at PSD_MIN_HZ ("band")."""
+    from scipy.stats import kurtosis
+
+    m = hover_mask(al)
+    out: dict[str, Any] = {"n": int(m.sum())}
+    rec_b = _highpass(al.acc_rec_raw, m, al.t_s, fs_hz)
+    sim_b = _highpass(al.acc_sim_raw, m, al.t_s, fs_hz)
+    mb = m & np.all(np.isfinite(rec_b), axis=1)
+    for j, ax in ((0, "x"), (1, "y")):
+        d: dict[str, Any] = {}
+        for tag, rec, sim, mm in (("", al.acc_rec_raw, al.acc_sim_raw, m), ("band_", rec_b, sim_b, mb)):
+            ok = mm.sum() >= 50
+            d[f"{tag}rms_rec"] = float(np.std(rec[mm, j])) if ok else None
+            d[f"{tag}rms_sim"] = float(np.std(sim[mm, j])) if ok else None
+            d[f"{tag}kurtosis_rec"] = float(kurtosis(rec[mm, j], fisher=False)) if ok else None
+            d[f"{tag}kurtosis_sim"] = float(kurtosis(sim[mm, j], fisher=False)) if ok else None
+        out[ax] = d
+    return out
+
+
+def residual_psd(al: Aligned, fs_hz: float) -> dict[str, Any]:
+    """PSD distance per sensor and axis in the air between the simulated vibration (simulated with
+    minus without it) and the recorded residual (recorded minus simulated without it)."""
+    out: dict[str, Any] = {}
+    for kind, rec, sim, true in (("gyro", al.gyro_rec_raw, al.gyro_sim_raw, al.gyro_truth_raw),
+                                 ("accel", al.acc_rec_raw, al.acc_sim_raw, al.acc_truth_raw)):
+        out[kind] = dict(zip(AXES, _psd_db(al.t_s, sim - true, rec - true, flight_mask(al), fs_hz), strict=True))
+    return out
+
+
+def observation_transfer2(rate_hz: float, lpf_hz: float | None, channel: Any = None,
+                          mode: str = "integrate") -> Any:
+    """|H_obs(f)|² of a simulated signal on its way to the recorded instants: the simulated IMU's
+    chain (interval average, or the front end), the vehicle's causal 2-pole low-pass at the
+    simulation rate (as :func:`_butter_causal` applies it), the linear interpolation to the
+    recorded instants (1 - (1 - cos 2πf/rate)/3 in power for instants uniformly placed between
+    the simulated ones)."""
+    from ..core.frontend import chain_response
+
+    def h2(f: np.ndarray) -> np.ndarray:
+        f = np.asarray(f, float)
+        out = np.abs(chain_response(f, channel, rate_hz, mode)) ** 2
+        if lpf_hz is not None and 0 < lpf_hz < 0.45 * rate_hz:
+            from scipy.signal import freqz
+
+            b, a = butter(2, lpf_hz / (0.5 * rate_hz))
+            _, h = freqz(b, a, worN=2.0 * np.pi * f / rate_hz)
+            out = out * np.abs(h) ** 2
+        return out * (1.0 - (1.0 - np.cos(2.0 * np.pi * f / rate_hz)) / 3.0)
+
+    return h2
+
+
+def fit_aligned(al: Aligned, meta: dict[str, Any], imu: Any, motor: Any = None, run: dict[str, Any] | None = None,
+                source_name: str = "") -> Any:
+    """The vibration model of the residual of a vibration-free comparison ``al`` (in the air)."""
+    from ..core.frontend import front_end
+    from ..core.vibration_fit import fit_model
+
+    run = run or {}
+    fe = front_end(run.get("front_end", "none"), dict(run.get("front_end_options", {})),
+                   run.get("front_end_mode", "integrate"))
+    rate = float(meta["sim_rate_hz"])
+    mode = fe.mode if fe is not None else "integrate"
+    h2 = {"accel": observation_transfer2(rate, imu.lpf_accel_hz, fe.accel if fe else None, mode),
+          "gyro": observation_transfer2(rate, imu.lpf_gyro_hz, fe.gyro if fe else None, mode)}
+    fs = float(meta["recorded_rate_hz"])
+    what = f"fitted to {os.path.basename(source_name) or 'the log'} {imu.name} ({fs:.1f} Hz, {int(al.air.sum())} samples in the air)"
+    if motor is not None:
+        what += f"; motors: {motor.source}"
+    try:
+        return fit_model(al.t_s, {"accel": (al.acc_rec_raw, al.acc_truth_raw), "gyro": (al.gyro_rec_raw, al.gyro_truth_raw)},
+                         al.air, fs, h2, motor, PSD_MIN_HZ, what)
+    except ValueError as err:
+        raise SourceError(f"{source_name}: cannot fit a vibration model: {err}") from err
+
+
+def fit_source_vibration(source: Any, imu_name: str | None = None) -> Any:
+    """The vibration model of a log source's own residual (``--vibration fit`` in a run): its first
+    recorded IMU compared at compare's defaults, without vibration."""
+    from ..sensing_config import motor_signal_of
+
+    imu = pick_imu(source, imu_name)
+    motor = motor_signal_of(source)
+    al, meta = align(source, imu, lowpass_hz=0.0)
+    return fit_aligned(al, meta, imu, motor, None, getattr(source, "spec", ""))
 
 
 def pick_imu(source: Any, name: str | None) -> Any:
@@ -353,20 +564,49 @@ def pick_imu(source: Any, name: str | None) -> Any:
 
 def compare_log(path: str, *, imu_name: str | None = None, lowpass_hz: float = 5.0,
                 rate_hz: float | None = None, source_options: dict[str, Any] | None = None,
-                air_height_m: float = 1.0, air_speed_mps: float = 1.0) -> tuple[dict[str, Any], Aligned]:
-    """Run the comparison on the log at ``path``; returns (JSON-able result, aligned signals)."""
-    from ..plugins import make_source
+                air_height_m: float = 1.0, air_speed_mps: float = 1.0, vibration: Any = "none",
+                run: dict[str, Any] | None = None, vibration_out: str | None = None,
+                overwrite: bool = False) -> tuple[dict[str, Any], Aligned]:
+    """Run the comparison on the log at ``path``; returns (JSON-able result, aligned signals).
 
+    ``vibration``: "none", "fit" or any ``--vibration`` spec; ``run``: the simulated IMU's other
+    run options (front_end, front_end_mode, front_end_options, seed); ``vibration_out``: write
+    the model used there (TOML)."""
+    from ..plugins import make_source
+    from ..sensing_config import motor_signal_of, resolve_vibration, write_model_toml
+
+    run = dict(run or {})
+    if vibration_out is not None and vibration in ("none", ""):
+        raise UsageError("--vibration-out needs a vibration model (e.g. --vibration fit)")
+    if vibration_out is not None and os.path.exists(vibration_out) and not overwrite:
+        raise UsageError(f"{vibration_out} exists (remove it first)")
     src = make_source(path, dict(source_options or {}))
+    model = None
     try:
         imu = pick_imu(src, imu_name)
-        al, meta = align(src, imu, lowpass_hz=lowpass_hz, rate_hz=rate_hz,
-                         air_height_m=air_height_m, air_speed_mps=air_speed_mps)
+        if vibration == "fit":
+            motor = motor_signal_of(src)
+            al0, meta0 = align(src, imu, lowpass_hz=0.0, rate_hz=rate_hz, air_height_m=air_height_m,
+                               air_speed_mps=air_speed_mps, run=run)
+            model = fit_aligned(al0, meta0, imu, motor, run, path)
+        else:
+            model = resolve_vibration(vibration, src)
+        if model is not None:
+            run["vibration"] = model.to_dict()
+        al, meta = align(src, imu, lowpass_hz=lowpass_hz, rate_hz=rate_hz, air_height_m=air_height_m,
+                         air_speed_mps=air_speed_mps, run=run)
     finally:
         src.close()
-    result = statistics(al)
+    fs = float(meta["recorded_rate_hz"])
+    result = statistics(al, fs)
     result.update({"log": path, "imu": imu.name, "offset_m": [float(v) for v in imu.offset_m],
                    "vehicle_lpf_hz": {"gyro": imu.lpf_gyro_hz, "accel": imu.lpf_accel_hz}, **meta})
+    result["hover"] = hover_statistics(al, fs)
+    if model is not None:
+        result["vibration"] = {"spec": vibration if isinstance(vibration, str) else "inline",
+                               "source": model.source, "residual_psd_db": residual_psd(al, fs)}
+        if vibration_out is not None:
+            write_model_toml(model, vibration_out, overwrite)
     return result, al
 
 
@@ -460,9 +700,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out needs a .csv file name, got {args.out!r}")
     if args.out and os.path.exists(args.out):
         raise UsageError(f"{args.out} exists (remove it first)")
+    run_opts: dict[str, Any] = {"seed": args.seed, "front_end": args.front_end, "front_end_mode": args.front_end_mode,
+                                "front_end_options": dict(_kv(x) for x in args.front_end_opt)}
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
     result, al = compare_log(args.log, imu_name=args.imu_name, lowpass_hz=args.lowpass,
                              rate_hz=args.rate, source_options=opts,
-                             air_height_m=args.air_height, air_speed_mps=args.air_speed)
+                             air_height_m=args.air_height, air_speed_mps=args.air_speed,
+                             vibration=args.vibration, run=run_opts, vibration_out=args.vibration_out)
     if args.plot:
         plot(al, result, args.plot)
     if args.out:
@@ -481,6 +726,19 @@ def run(args: argparse.Namespace) -> int:
         for where in ("air", "ground"):
             for ax in AXES:
                 st = result[kind][where][ax]
+                psd = f" psd {_fmt(st['psd_db'], '5.1f')} dB" if "psd_db" in st else ""
                 print(f"{kind:5s} {where:6s} {ax}: bias {_fmt(st['bias'], '9.4f')} rms {_fmt(st['rms'], '9.4f')} "
-                      f"{unit:6s} corr {_fmt(st['corr'], '7.4f')}", file=out)
+                      f"{unit:6s} corr {_fmt(st['corr'], '7.4f')}{psd}", file=out)
+    hv = result["hover"]
+    for ax in ("x", "y"):
+        h = hv[ax]
+        print(f"hover accel {ax} ({hv['n']} samples): rms rec {_fmt(h['rms_rec'], '7.4f')} sim {_fmt(h['rms_sim'], '7.4f')} "
+              f"m/s^2, kurtosis rec {_fmt(h['kurtosis_rec'], '6.2f')} sim {_fmt(h['kurtosis_sim'], '6.2f')}", file=out)
+    if "vibration" in result:
+        v = result["vibration"]
+        print(f"vibration: {v['source']}", file=out)
+        for kind in ("accel", "gyro"):
+            r = v["residual_psd_db"][kind]
+            print(f"  {kind} residual PSD distance x {_fmt(r['x'], '5.2f')} y {_fmt(r['y'], '5.2f')} "
+                  f"z {_fmt(r['z'], '5.2f')} dB (2 Hz .. Nyquist)", file=out)
     return 0

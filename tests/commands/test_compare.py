@@ -81,8 +81,9 @@ def test_cli_json_is_stable_and_plot_is_a_png(biased_log: Path, tmp_path: Path,
         for where in ("air", "ground"):
             assert set(out[kind][where]) == {"x", "y", "z"}
             for ax in "xyz":
-                assert set(out[kind][where][ax]) == {"bias", "rms", "corr", "n"}
-    for key in ("log", "imu", "lowpass_hz", "vehicle_lpf_hz", "sim_rate_hz", "samples", "offset_m"):
+                extra = {"psd_db"} if where == "air" else set()
+                assert set(out[kind][where][ax]) == {"bias", "rms", "corr", "n"} | extra
+    for key in ("log", "imu", "lowpass_hz", "vehicle_lpf_hz", "sim_rate_hz", "samples", "offset_m", "hover"):
         assert key in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (tmp_path / "cmp.png.partial").exists()
