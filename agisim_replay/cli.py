@@ -154,6 +154,14 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
     o.add_argument("--imu-opt", action="append", default=[], metavar="KEY=VALUE", help="IMU error parameter override, e.g. gyro_arw=1e-5")
     o.add_argument("--gnss", action="store_true", default=None, help="add the virtual GNSS (paper Fig. 2) to the outputs")
     o.add_argument("--gnss-opt", action="append", default=[], metavar="KEY=VALUE", help="virtual GNSS option, e.g. rate_hz=5, model=white")
+    o.add_argument("--vibration", metavar="SPEC",
+                   help="airframe vibration: none (default), fit (fit this log's residual), psd:FILE.csv, model:FILE.toml")
+    o.add_argument("--front-end", dest="front_end", metavar="NAME",
+                   help="sensor front end: none (default: ideal interval averages), icm-42688-p, bmi088")
+    o.add_argument("--front-end-mode", dest="front_end_mode", choices=["integrate", "sample"],
+                   help="how the host reads the front end: integrate (default, PX4 sensor_combined) or sample")
+    o.add_argument("--front-end-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="front-end preset option, e.g. odr_hz=2000, ui_bw_div=8, gyro_bandwidth=2")
     o.add_argument("--mcap-profile", choices=["ros2", "foxglove"], help="MCAP message profile (default ros2)")
     o.add_argument("--sink-opt", action="append", default=[], metavar="SECTION.KEY=VALUE", help="output option, e.g. mcap.compression=lz4")
     p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -163,7 +171,8 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
 _TOP_KEYS = {f for f in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
                          "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "source_options",
                          "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "lead_in_s",
-                         "autopilot_imu", "imus", "sensors")}
+                         "autopilot_imu", "imus", "sensors", "vibration", "front_end", "front_end_mode",
+                         "front_end_options")}
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -188,7 +197,8 @@ def check_config(data: dict[str, Any], origin: str) -> dict[str, Any]:
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise UsageError(f"unknown config key(s) in {origin}: {', '.join(unknown)}")
-    for table in ("source_options", "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "sensors"):
+    for table in ("source_options", "gimbal_options", "geometry", "imu_options", "sink_options", "gnss", "sensors",
+                  "front_end_options"):
         if table in data and not isinstance(data[table], dict):
             raise UsageError(f"config key {table} in {origin} must be a table")
     if isinstance(data.get("outputs"), str):
@@ -200,7 +210,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     """RunConfig from the config file (if any) overridden by the command-line options."""
     data: dict[str, Any] = load_config_file(args.config) if args.config else {}
     for name in ("source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s",
-                 "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "lead_in_s", "autopilot_imu"):
+                 "duration_s", "chunk_s", "overwrite", "quiet", "realtime", "speed", "lead_in_s", "autopilot_imu",
+                 "vibration", "front_end", "front_end_mode"):
         v = getattr(args, name)
         if v is not None:
             data[name] = v
@@ -214,6 +225,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
     data["gimbal_options"] = {**data.get("gimbal_options", {}), **dict(_kv(x) for x in args.gimbal_opt)}
     data["geometry"] = {**data.get("geometry", {}), **dict(_kv(x) for x in args.geometry)}
     data["imu_options"] = {**data.get("imu_options", {}), **dict(_kv(x) for x in args.imu_opt)}
+    if args.front_end_opt or "front_end_options" in data:
+        data["front_end_options"] = {**data.get("front_end_options", {}), **dict(_kv(x) for x in args.front_end_opt)}
     gnss = {**data.get("gnss", {}), **dict(_kv(x) for x in args.gnss_opt)}
     if args.gnss or (args.gnss_opt and "enabled" not in gnss):
         gnss["enabled"] = True

@@ -98,9 +98,10 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
-        if not math.isfinite(float(v)):
-            raise ValueError(f"not a finite number: {v!r}")
-        return repr(float(v))
+        x = float(v)
+        if math.isnan(x):
+            raise ValueError("NaN has no place in a vibration model")
+        return repr(x) if math.isfinite(x) else ("inf" if x > 0 else "-inf")
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")

@@ -331,7 +331,8 @@ def ardupilot_motor_pwm(params: dict[str, float], frame: str | None
                         ) -> tuple[list[int], list[tuple[float, float]]] | None:
     """The output channels (1-based) of an ArduPilot vehicle's motors and each one's PWM range:
     channels whose ``SERVOn_FUNCTION`` is a motor (else a throttle); before 3.5 (no SERVOn_FUNCTION)
-    channels 1..N of the "Frame: ..." message. The range: MOT_PWM_MIN/MAX when set, else the
+    channels 1..N of the "Frame: ..." message. The range: MOT_PWM_MIN/MAX (a quadplane's
+    Q_M_PWM_MIN/MAX) when set, else the
     throttle stick's RC3_MIN/MAX (what ArduCopter's motors use then), else SERVOn_MIN/MAX, else
     1000..2000 µs. None when nothing says which channels drive motors."""
     funcs = {int(k[5:-9]): int(v) for k, v in params.items()
@@ -345,6 +346,8 @@ def ardupilot_motor_pwm(params: dict[str, float], frame: str | None
     if not chans:
         return None
     lo, hi = float(params.get("MOT_PWM_MIN", 0.0) or 0.0), float(params.get("MOT_PWM_MAX", 0.0) or 0.0)
+    if not hi > lo > 0:  # a quadplane's lift motors
+        lo, hi = float(params.get("Q_M_PWM_MIN", 0.0) or 0.0), float(params.get("Q_M_PWM_MAX", 0.0) or 0.0)
     ranges = []
     for c in chans:
         if hi > lo > 0:
@@ -359,11 +362,12 @@ def ardupilot_motor_pwm(params: dict[str, float], frame: str | None
 
 
 def motor_signal_from(t_s: Array, values: Array, ranges: list[tuple[float, float]] | None, kind: str,
-                      source: str) -> Any:
+                      what: str, labels: list[str]) -> Any:
     """A :class:`agisim_replay.core.vibration.MotorSignal` from (N,) times and (N, M) values
     (PWM with ``ranges`` -> 0..1, or already normalised / rev/s with ``ranges`` None), time-ordered,
     duplicates and non-finite rows dropped, channels never driven (all <= 0) left out; None with
-    fewer than two rows or no channel left."""
+    fewer than two rows or no channel left. Its ``source`` names the message ``what`` and the
+    channels kept (``labels``, one per column)."""
     from agisim_replay.core.vibration import MotorSignal
 
     t = np.asarray(t_s, float)
@@ -372,6 +376,7 @@ def motor_signal_from(t_s: Array, values: Array, ranges: list[tuple[float, float
     if not driven.any():
         return None
     v = v[:, driven]
+    kept = [lab for lab, d in zip(labels, driven, strict=True) if d]
     if ranges is not None:
         ranges = [r for r, d in zip(ranges, driven, strict=True) if d]
         lo = np.array([r[0] for r in ranges])
@@ -385,7 +390,8 @@ def motor_signal_from(t_s: Array, values: Array, ranges: list[tuple[float, float
     t, v = t[keep], v[keep]
     if len(t) < 2:
         return None
-    return MotorSignal(t, v, kind, source)
+    span = f" (PWM {ranges[0][0]:g}..{ranges[0][1]:g} µs)" if ranges else (" (rev/s)" if kind == "rev_s" else "")
+    return MotorSignal(t, v, kind, f"{what} {', '.join(kept)}{span}")
 
 
 # ------------------------------------------------------------------ local positions

@@ -515,8 +515,8 @@ class DataflashSource(lc.LogSource):
             ids = np.unique(inst)
             base = t[inst == ids[0]]
             cols = [np.interp(base, t[inst == i], esc["RPM"][inst == i] / 60.0) for i in ids]
-            self._motor = lc.motor_signal_from(base, np.column_stack(cols), None, "rev_s",
-                                               f"ESC RPM ({len(ids)} ESCs)")
+            self._motor = lc.motor_signal_from(base, np.column_stack(cols), None, "rev_s", "ESC RPM",
+                                               [f"ESC[{int(i)}]" for i in ids])
             return self._motor
         rc = self.df.table("RCOU") if self.df.has("RCOU") else {}
         if not rc:
@@ -536,7 +536,7 @@ class DataflashSource(lc.LogSource):
         if not all(c in rc for c in cols):
             return None
         self._motor = lc.motor_signal_from(_t(rc), np.column_stack([rc[c] for c in cols]), ranges, "throttle",
-                                           f"RCOU {', '.join(cols)} (PWM {ranges[0][0]:g}..{ranges[0][1]:g} µs)")
+                                           "RCOU", cols)
         return self._motor
 
     def parameters(self) -> dict[str, float]:

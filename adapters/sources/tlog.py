@@ -502,8 +502,7 @@ class TlogSource(lc.LogSource):
         vals = np.column_stack([tab[f"servo{c}_raw"] for c in chans if c <= 16])
         if vals.shape[1] != len(chans):
             return None
-        return lc.motor_signal_from(t, vals, ranges, "throttle",
-                                    f"SERVO_OUTPUT_RAW servo{', servo'.join(map(str, chans))}")
+        return lc.motor_signal_from(t, vals, ranges, "throttle", "SERVO_OUTPUT_RAW", [f"servo{c}" for c in chans])
 
     def parameters(self) -> dict[str, float]:
         return dict(self.params)

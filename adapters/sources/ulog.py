@@ -481,7 +481,8 @@ class UlogSource(lc.LogSource):
             if n > 0 and all(c in es for c in cols):
                 rpm = np.column_stack([es[c] for c in cols]).astype(float)
                 if np.any(rpm > 0):
-                    return lc.motor_signal_from(self._t(es), rpm / 60.0, None, "rev_s", f"esc_status RPM ({n} ESCs)")
+                    return lc.motor_signal_from(self._t(es), rpm / 60.0, None, "rev_s", "esc_status RPM",
+                                                [f"esc[{i}]" for i in range(n)])
         am = self.topics.get("actuator_motors")
         if am is not None and len(am["timestamp"]) > 1:
             cols = [k for k in sorted((k for k in am if k.startswith("control[")), key=lambda k: int(k[8:-1]))
@@ -489,7 +490,7 @@ class UlogSource(lc.LogSource):
             if cols:
                 u = np.column_stack([am[c] for c in cols]).astype(float)
                 return lc.motor_signal_from(self._t(am), np.nan_to_num(u, nan=0.0), None, "throttle",
-                                            f"actuator_motors control[0..{len(cols) - 1}]")
+                                            "actuator_motors", cols)
         return None
 
     def parameters(self) -> dict[str, float]:

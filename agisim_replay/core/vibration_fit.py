@@ -13,13 +13,17 @@ Per sensor:
    solution) P_v = P_r; below, on the shared logs, the simulated specific force carries 2–5 Hz
    tilt content g·θ that the log does not (the velocity is smoothed at 1–2 Hz): fitting P_r there
    would count it twice.
-2. Lines: bins of the axis sum more than ``line_db`` (6 dB) above its running median over
-   ±1 Hz, in groups no wider than 2 Hz, between ``fit_min_hz`` and the Nyquist frequency; each
-   group's excess power per axis is a line at its power-weighted centre, -3 dB width from its
-   spread. Where a motor signal exists the line is tracked: its peak in 8 s windows against the
-   mean throttle in them; a slope is kept when the two correlate (|r| >= 0.5 over >= 5 windows),
-   else the line is fixed.
-3. Broadband: the PSD with the line bins replaced by the running median, smoothed over ±2 bins.
+2. Lines, detected and tracked in 8 s windows (step 2 s): peaks of the axis-summed spectrum
+   ``line_db`` (6 dB) above its running median over ±1 Hz, between ``fit_min_hz`` and the
+   Nyquist frequency, each with the window's mean throttle; a line is a chain of such peaks in
+   at least a quarter of the windows whose frequency is one linear function of the throttle
+   (the slope is kept when frequency and throttle correlate, |r| >= 0.5 over >= 5 windows, else
+   the line is fixed): a motor line moves with the rotor speed, so in the whole flight's
+   spectrum it is smeared over its sweep, in 8 s it is narrow. Its power per axis is its excess
+   over each window's median at the frequency the fit gives there, averaged over all windows
+   (detected or not); its width the scatter of its frequency about the fit.
+3. Broadband: the PSD less each line's share (its power spread over the frequencies it took),
+   smoothed over ±2 bins.
 4. Both divided by the observation transfer |H_obs(f)|² (what the comparison does to a simulated
    signal on its way to the recorded instants: the simulator's interval average, the vehicle's
    low-pass, the interpolation), so that a simulation carrying the model shows the fitted
@@ -46,6 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -131,52 +136,111 @@ def _running(P: Array, half: int, fn: Callable[..., Array]) -> Array:
     return fn(win, axis=-1)
 
 
-def _lines(f: Array, P: Array, floor: Array, fit_min: float, line_db: float) -> list[tuple[slice, Array]]:
-    """Groups of bins (slice) where the axis sum exceeds its floor by line_db, with per-axis excess."""
-    S, Sf = P.sum(axis=1), floor.sum(axis=1)
-    df = f[1] - f[0]
-    hot = (S > Sf * 10 ** (line_db / 10.0)) & (f >= fit_min) & (f < f[-1])
-    out = []
-    k = 0
-    while k < len(f):
-        if not hot[k]:
-            k += 1
-            continue
-        a = k
-        while k < len(f) and hot[k]:
-            k += 1
-        a, b = max(a - 1, 0), min(k + 1, len(f))  # the bins either side belong to the peak's skirt
-        if (b - a) * df <= 2.0:
-            out.append((slice(a, b), np.maximum(P[a:b] - floor[a:b], 0.0)))
-    return out
+@dataclass
+class _Windows:
+    """The 8 s window spectra of a residual: excess over the running median (W, K, 3) (float32),
+    each window's mean throttle (W,), the bin width (Hz) and frequencies (K,)."""
+
+    excess: Array
+    u: Array
+    df: float
+    freqs: Array
+
+    def line_power(self, f_at: float, slope: float, u0: float) -> Array:
+        """Mean over all windows of the excess within ±2 bins of the line's frequency there (3,)."""
+        k = np.rint((f_at + slope * (self.u - u0)) / self.df).astype(int)
+        tot = np.zeros(3)
+        for d in range(-2, 3):
+            kk = np.clip(k + d, 0, len(self.freqs) - 1)
+            tot += np.maximum(self.excess[np.arange(len(k)), kk], 0.0).sum(axis=0)
+        return tot * self.df / max(len(k), 1)
 
 
-def _track(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal, f0: float, half_hz: float
-           ) -> tuple[float, float, float]:
-    """(slope Hz per throttle unit, u0, residual spread Hz) of a line's peak against the throttle
-    in 8 s windows (slope 0 when they do not correlate)."""
+def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal | None, fit_min: float,
+                  line_db: float) -> tuple[list[tuple[float, float, Array]], _Windows]:
+    """Peaks of 8 s windows (step 2 s) of the residual: (frequency Hz, mean throttle, excess power
+    per axis (3,) unit²) where the axis-summed spectrum stands ``line_db`` above its running
+    median over ±1 Hz; and the windows themselves."""
     n = segment_length(fs, 8.0)
-    peaks, us = [], []
-    freqs = np.fft.rfftfreq(n, 1.0 / fs)
     win = np.hanning(n)
-    sel = (freqs >= f0 - half_hz) & (freqs <= f0 + half_hz)
-    if sel.sum() < 3:
-        return 0.0, 0.0, 0.0
+    scale = 2.0 / (fs * float(np.sum(win ** 2)))  # one-sided density
+    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    df = freqs[1]
+    half = max(2, int(round(1.0 / df)))
+    lo, hi = fit_min, 0.95 * 0.5 * fs
+    peaks: list[tuple[float, float, Array]] = []
+    excess, us = [], []
     for run in runs_of(mask, t, 1.5 / fs):
-        for a in range(run.start, run.stop - n + 1, n // 4):
+        for a in range(run.start, run.stop - n + 1, max(1, int(round(2.0 * fs)))):
             seg = r[a:a + n] - r[a:a + n].mean(axis=0)
-            spec = (np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2).sum(axis=1)
-            peaks.append(float(freqs[sel][np.argmax(spec[sel])]))
-            us.append(float(np.mean(motor.throttle(t[a:a + n]))))
-    if len(peaks) < 5 or np.std(us) <= 0:
-        return 0.0, float(np.mean(us)) if us else 0.0, 0.0
-    p, u = np.asarray(peaks), np.asarray(us)
-    corr = float(np.corrcoef(p, u)[0, 1])
-    if not abs(corr) >= 0.5:
-        return 0.0, float(u.mean()), float(p.std())
-    slope, icpt = np.polyfit(u, p, 1)
-    u0 = float(u.mean())
-    return float(slope), u0, float(np.std(p - (slope * u + icpt)))
+            P = scale * np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2
+            floor = _running(P, half, np.median)
+            S, Sf = P.sum(axis=1), floor.sum(axis=1)
+            u = float(np.mean(motor.throttle(t[a:a + n]))) if motor is not None else 0.0
+            excess.append((P - floor).astype(np.float32))
+            us.append(u)
+            k = np.flatnonzero((S[1:-1] >= S[:-2]) & (S[1:-1] >= S[2:]) & (S[1:-1] > Sf[1:-1] * 10 ** (line_db / 10.0))) + 1
+            for i in k:
+                if not lo <= freqs[i] <= hi:
+                    continue
+                y0, y1, y2 = np.log(S[i - 1]), np.log(S[i]), np.log(S[i + 1])
+                den = y0 - 2.0 * y1 + y2
+                off = 0.5 * (y0 - y2) / den if den < 0 else 0.0  # parabolic peak position
+                sl = slice(max(i - 2, 0), i + 3)
+                ex = np.maximum(P[sl] - floor[sl], 0.0).sum(axis=0) * df
+                peaks.append((float(freqs[i] + off * df), u, ex))
+    shape = (0, len(freqs), 3)
+    return peaks, _Windows(np.stack(excess) if excess else np.zeros(shape, np.float32), np.array(us), float(df), freqs)
+
+
+def _detect_lines(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal | None, fit_min: float,
+                  line_db: float, max_lines: int = 5) -> list[tuple[float, float, float, Array, float, Array]]:
+    """Lines from the window peaks: (f0 Hz at u0, slope Hz per throttle unit, u0, mean power per axis
+    (3,) unit², -3 dB width Hz, the frequencies it took in its windows). A line is a chain of
+    peaks present in at least a quarter of the windows whose frequency is one linear function
+    of the throttle (slope kept when |r| >= 0.5 over >= 5 windows, else fixed)."""
+    peaks, windows = _window_peaks(t, r, mask, fs, motor, fit_min, line_db)
+    count, df = len(windows.u), windows.df
+    if not peaks or count == 0:
+        return []
+    f = np.array([p[0] for p in peaks])
+    u = np.array([p[1] for p in peaks])
+    ex = np.array([p[2] for p in peaks])
+    power = ex.sum(axis=1)
+    free = np.ones(len(f), bool)
+    out = []
+    tol = 2.0 * df
+    u_span = float(np.ptp(u)) if motor is not None else 0.0
+    while free.any() and len(out) < max_lines:
+        seed = int(np.argmax(np.where(free, power, -1.0)))
+        # the slope through the seed that most peaks (weighted by their power) agree with (a Hough
+        # transform through the seed); a rotor line may sweep by 60 % of its frequency (at least
+        # 6 Hz) over the throttle's range
+        sweep = max(6.0, 0.6 * f[seed])
+        slopes = np.linspace(-sweep / u_span, sweep / u_span, 481) if u_span > 0 else np.zeros(1)
+        cand = free & (np.abs(f - f[seed]) <= sweep)
+        du = u[cand] - u[seed]
+        hit = np.abs(f[cand][None, :] - (f[seed] + slopes[:, None] * du[None, :])) <= tol
+        slope = float(slopes[int(np.argmax(hit @ power[cand]))])
+        u0 = float(u[seed])
+        f_at = float(f[seed])
+        members = cand & (np.abs(f - (f_at + slope * (u - u0))) <= tol)
+        for _ in range(3):  # least squares on the members, reselect, refit
+            if members.sum() >= 5 and motor is not None and np.std(u[members]) > 0 and np.std(f[members]) > 0 \
+                    and abs(float(np.corrcoef(u[members], f[members])[0, 1])) >= 0.5:
+                u0 = float(u[members].mean())
+                slope, f_at = (float(x) for x in np.polyfit(u[members] - u0, f[members], 1))
+            elif members.any():
+                slope, f_at = 0.0, float(np.mean(f[members]))
+            members = cand & (np.abs(f - (f_at + slope * (u - u0))) <= tol)
+        free &= ~members
+        free[seed] = False
+        if members.sum() < max(3, 0.25 * count):
+            continue
+        resid = f[members] - (f_at + slope * (u[members] - u0))
+        width = max(df, 2.355 * float(np.std(resid)))
+        out.append((f_at, slope, u0, windows.line_power(f_at, slope, u0), width, f[members]))
+    return out
 
 
 def _bandpass(r: Array, mask: Array, t: Array, fs: float, f_lo: float) -> Array:
@@ -225,24 +289,16 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
     # the recording's own part of the residual: P_v = P_rec - Re S_rec,sim = (P_res + P_rec - P_sim) / 2
     P = np.maximum(0.5 * (P_res + P_rec - P_sim), RESIDUAL_FLOOR * P_res)
     df = f[1] - f[0]
-    half = max(2, int(round(1.0 / df)))
-    floor = _running(P, half, np.median)
-    groups = _lines(f, P, floor, fit_min_hz, line_db)
     bb = P.copy()
     lines: list[Line] = []
-    w_hann = 1.5 * df  # the Hann window's equivalent noise bandwidth
-    for sl, ex in groups:
-        bb[sl] = floor[sl]
-        tot = ex.sum(axis=1)
-        fc = float(np.sum(f[sl] * tot) / tot.sum())
-        spread = math.sqrt(max(float(np.sum((f[sl] - fc) ** 2 * tot) / tot.sum()), 0.0))
-        width = max(2.355 * math.sqrt(max(spread ** 2 - (w_hann / 2.355) ** 2, 0.0)), df)
-        h2 = max(float(transfer2(np.array([fc]))[0]), 1e-12)
-        amp = np.sqrt(ex.sum(axis=0) * df / h2)
-        slope, u0, _ = (0.0, 0.0, 0.0)
-        if motor is not None:
-            slope, u0, _ = _track(t, r, m, fs_hz, motor, fc, max(1.0, 2.0 * width))
-        lines.append(Line(fc, amp, width, slope, u0))
+    for f0, slope, u0, power_obs, width, took in _detect_lines(t, r, m, fs_hz, motor, fit_min_hz, line_db):
+        # its share of the long-term spectrum: its power spread over the frequencies it took
+        sd = math.hypot(width / 2.355, 1.5 * df)
+        pdf = np.exp(-0.5 * ((f[:, None] - took[None, :]) / sd) ** 2).sum(axis=1)
+        pdf /= max(float(np.sum(pdf)) * df, 1e-300)
+        bb = np.maximum(bb - pdf[:, None] * power_obs[None, :], RESIDUAL_FLOOR * P)
+        h2 = max(float(transfer2(np.array([f0]))[0]), 1e-12)
+        lines.append(Line(f0, np.sqrt(power_obs / h2), width, slope, u0))
     bb = _running(bb, 2, np.mean)
     h2 = np.maximum(transfer2(f), 1e-12)
     psd = bb / h2[:, None]
@@ -279,7 +335,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     ell = np.log(np.maximum(p[keep], 1e-300))  # (n, 3)
     beta = np.zeros((3, nq))
     z0, z_sd, z_tau = np.zeros(nq), np.zeros(nq), np.ones(nq)
-    z_lo, z_hi = np.full(nq, -math.inf), np.full(nq, math.inf)
+    z_lo, z_hi = np.zeros(nq), np.zeros(nq)  # no motors: no regressor (beta 0)
     e = ell - ell.mean(axis=0)
     zc = np.zeros((int(keep.sum()), nq))
     if motor is not None:
