@@ -1,5 +1,5 @@
 """Vibration and front-end throughput: exact mode at 200 Hz output with a vibration model of
-motor lines and a broadband floor to 500 Hz (samples/vibration_quad.csv plus two lines), through
+motor lines and a broadband floor to 500 Hz (built below: 1 m/s² RMS and two blade-pass lines), through
 the ICM-42688-P front end (ODR 1 kHz, 2nd-order UI filter at 250 Hz, PX4-style integration), on
 one hour of ``synthetic:turn`` with the sine gimbal and Table 2 errors, to ``null:``. Prints
 samples/s (wall and CPU) for the plain run and with the stages, and the peak RSS. Target
