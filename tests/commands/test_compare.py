@@ -251,7 +251,9 @@ def test_a_log_all_on_the_ground_gives_null_air_statistics(tmp_path: Path,
     out = json.loads(capsys.readouterr().out)
     assert out["samples"]["air"] == 0 and out["samples"]["ground"] > 200
     for kind in ("gyro", "accel"):
-        assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0} for ax in "xyz")
+        # no air: no PSD distance either (psd_db, issue 19)
+        assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0, "psd_db": None}
+                   for ax in "xyz")
     # at rest the simulated gyro is the constant earth rate: no correlation to speak of
     assert all(out["gyro"]["ground"][ax]["corr"] is None for ax in "xyz")
 
