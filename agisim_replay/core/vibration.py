@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
-from .imu_errors import gauss_markov
+from .imu_errors import gauss_markov, spawn_key
 from .jit import kernel, sincos
 
 Array = np.ndarray
@@ -54,11 +54,6 @@ VIB_KEYS = {"accel_broadband": 3000, "gyro_broadband": 3001, "accel_envelope": 3
 MAX_LINES = 50
 #: the envelope's regressors from the motors (:meth:`MotorSignal.features`)
 FEATURES = ("spread", "throttle_rate")
-
-
-def _spawn(key: int, stream: int) -> tuple[int, ...]:
-    """Spawn key of a sequential process in an IMU instance's seed stream (stream 0: ``(key,)``)."""
-    return (key,) if stream == 0 else (key, stream)
 
 
 def _rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -376,8 +371,8 @@ class SensorVibrationStream:
         self.noise = _BlockNoise(self.P_out, self.fs, L, seed, VIB_KEYS[f"{name}_broadband"], stream)
         env = sv.envelope
         self.env = env
-        self.rng_env = _rng(seed, _spawn(VIB_KEYS[f"{name}_envelope"], stream))
-        self.rng_act = _rng(seed, _spawn(VIB_KEYS[f"{name}_activity"], stream))
+        self.rng_env = _rng(seed, spawn_key(VIB_KEYS[f"{name}_envelope"], stream))
+        self.rng_act = _rng(seed, spawn_key(VIB_KEYS[f"{name}_activity"], stream))
         dt = 1.0 / self.fs
         self.s_last = env.sigma * self.rng_env.standard_normal(3)
         self.za_last = env.z_sd * self.rng_act.standard_normal(len(FEATURES))
@@ -387,7 +382,7 @@ class SensorVibrationStream:
             self.norm = env.norm
         self._dt = dt
         # lines: each its own envelope stream; response at the line frequency is applied in the chain
-        self.line_rngs = [_rng(seed, _spawn(VIB_KEYS[f"{name}_lines"] + i, stream)) for i in range(len(sv.lines))]
+        self.line_rngs = [_rng(seed, spawn_key(VIB_KEYS[f"{name}_lines"] + i, stream)) for i in range(len(sv.lines))]
         self.line_state = []
         for r in self.line_rngs:  # a random start phase and a stationary start of the envelope
             ph = 2.0 * math.pi * float(r.random())

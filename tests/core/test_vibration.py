@@ -171,7 +171,7 @@ def test_a_default_run_is_todays_run() -> None:
 
     cfg = RunConfig(source="synthetic:turn?duration=2", imu="none")
     sim = Simulation(cfg)
-    assert sim.sensing is None
+    assert all(i.sensing is None for i in sim.imus)
     for chunk in sim.chunks():
         assert chunk.meas is chunk.true
     assert set(cfg.to_dict()) == {"source", "outputs", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed",
@@ -213,3 +213,56 @@ def test_model_files_round_trip(tmp_path) -> None:
         read_psd_csv(str(tmp_path / "none.csv"))
     with pytest.raises(UsageError, match="unknown key"):
         model_from_dict({"accel": {}, "colour": 1})
+
+
+def _instances(cfg):  # noqa: ANN001, ANN202 - a RunConfig -> ({instance name: ImuChunk}, {name: error model})
+    from agisim_replay.pipeline import Simulation
+    from agisim_replay.records import concat_chunks
+
+    sim = Simulation(cfg)
+    out: dict = {}
+    try:
+        for group in sim.chunk_sets():
+            for c in group:
+                out.setdefault(c.name, []).append(c)
+    finally:
+        sim.source.close()
+    return {k: concat_chunks(v) for k, v in out.items()}, {i.name: i.model for i in sim.imus}
+
+
+def test_every_imu_instance_vibrates_in_its_own_stream() -> None:
+    """Vibration on every IMU instance (issue 15's [[imu]] tables): each instance draws it from its
+    own seed stream (two instances never share it), a slower instance gets it at its own rate, and
+    adding it shifts none of the error draws: with Table 2's errors on, (with − without vibration)
+    is exactly the vibration through the accelerometer's (I + M_a) (f~ = b_a + (I + M_a) f + w_a:
+    the same bias and noise draws cancel), to the rounding of f ~ 10 m/s² (1e-12); a re-drawn
+    noise would leave ~1e-2 m/s² per sample (white noise at 200 Hz)."""
+    from agisim_replay.pipeline import RunConfig
+
+    f = np.linspace(0.0, 100.0, 101)
+    model = VibrationModel(SensorVibration(f, np.full((len(f), 3), 1e-3)), SensorVibration(f, np.full((len(f), 3), 1e-6)),
+                           "test").to_dict()
+    imus = [{"name": "payload", "mount": "gimbal"}, {"name": "autopilot", "mount": "body"},
+            {"name": "slow", "mount": "body", "rate_hz": 50}]
+    base = dict(source="synthetic:turn?duration=10", imu_rate_hz=200.0, seed=3, imus=imus)
+    vib, _ = _instances(RunConfig(**base, imu="none", vibration=model))
+    shakes = {k: c.meas.f_ibI_bI - c.true.f_ibI_bI for k, c in vib.items()}
+    assert set(shakes) == {"payload", "autopilot", "slow"} and len(vib["slow"]) == len(vib["payload"]) // 4
+    for k, d in shakes.items():  # 1e-3 (m/s²)²/Hz to 100 Hz: 0.32 m/s² RMS, less the interval average at 50 Hz
+        assert 0.15 < float(np.std(d)) < 0.4, (k, np.std(d))
+    assert not np.allclose(shakes["payload"], shakes["autopilot"])
+    with_err, models = _instances(RunConfig(**base, imu="paper-table2", vibration=model))
+    without, _ = _instances(RunConfig(**base, imu="paper-table2"))
+    for k in shakes:
+        diff = with_err[k].meas.f_ibI_bI - without[k].meas.f_ibI_bI
+        np.testing.assert_allclose(diff, shakes[k] @ (np.eye(3) + models[k].M_a).T, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(with_err[k].true.f_ibI_bI, without[k].true.f_ibI_bI)
+
+
+def test_a_front_end_needs_an_imu_at_the_grid_rate() -> None:
+    from agisim_replay.pipeline import RunConfig, Simulation
+
+    cfg = RunConfig(source="synthetic:turn?duration=2", imu_rate_hz=200.0, front_end="icm-42688-p",
+                    imus=[{"name": "a", "mount": "body"}, {"name": "b", "mount": "body", "rate_hz": 100}])
+    with pytest.raises(UsageError, match="'b': the sensor front end needs the IMU at the run's grid rate 200 Hz"):
+        Simulation(cfg)
