@@ -298,6 +298,10 @@ class DocRunner:
                 tok = tok.replace(old, new)
             if (self.root / tok.split("?")[0]).exists() and "/" in tok and not tok.startswith("/"):
                 tok = str(self.root / tok)  # a repo file (samples/...)
+            elif ":" in tok and "/" in tok and not tok.startswith("/"):
+                scheme, _, rest = tok.partition(":")  # a repo file behind a spec: motion:samples/..., psd:samples/...
+                if scheme.isalpha() and rest and not rest.startswith("/") and (self.root / rest.split("?")[0]).is_file():
+                    tok = f"{scheme}:{self.root / rest}"
             m = _PORT.search(tok)
             if m:
                 scheme = tok.split("//")[0]
