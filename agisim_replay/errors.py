@@ -37,3 +37,14 @@ def did_you_mean(word: str, choices: object) -> str:
 
     close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)  # type: ignore[attr-defined]
     return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def finite_number(what: str, raw: object) -> float:
+    """``raw`` as a finite float; a UsageError naming ``what`` otherwise."""
+    try:
+        v = float(raw)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"{what} must be a number, got {raw!r}") from err
+    if v != v or v in (float("inf"), float("-inf")):
+        raise UsageError(f"{what} must be finite, got {raw!r}")
+    return v

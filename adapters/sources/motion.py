@@ -59,7 +59,7 @@ from numpy.polynomial import Polynomial
 
 from ...core import earth
 from ...core.trajectory import GeodeticTrajectory
-from ...errors import InputError, UsageError
+from ...errors import InputError, UsageError, finite_number
 from ...plugins import Segment, TruthSource
 
 G0 = 9.80665
@@ -145,16 +145,9 @@ def _target(dx: float, ramp: float) -> Polynomial:
 def _num(table: dict[str, Any], key: str, where: str) -> float | None:
     if key not in table or table[key] is None or table[key] == "":
         return None
-    v = table[key]
-    if isinstance(v, bool):
-        raise UsageError(f"{where}: {key} must be a number, got {v!r}")
-    try:
-        x = float(v)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"{where}: {key} must be a number, got {v!r}") from err
-    if not math.isfinite(x):
-        raise UsageError(f"{where}: {key} must be finite, got {v!r}")
-    return x
+    if isinstance(table[key], bool):
+        raise UsageError(f"{where}: {key} must be a number, got {table[key]!r}")
+    return finite_number(f"{where}: {key}", table[key])
 
 
 class MotionScript:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, UsageError, did_you_mean
+from ..errors import InputError, UsageError, did_you_mean, finite_number
 from ..plugins import GimbalProfile, Trajectory
 from ..records import GimbalAngles, PlatformState
 from .jit import kernel, sincos
@@ -33,13 +33,7 @@ def check_options(options: dict[str, Any], allowed: set[str], who: str) -> None:
 
 def option_number(name: str, raw: Any) -> float:
     """Gimbal option ``name`` as a finite float; UsageError otherwise."""
-    try:
-        v = float(raw)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"gimbal option {name} must be a number, got {raw!r}") from err
-    if not math.isfinite(v):
-        raise UsageError(f"gimbal option {name} must be finite, got {raw!r}")
-    return v
+    return finite_number(f"gimbal option {name}", raw)
 
 
 class SineProfile(GimbalProfile):
