@@ -444,11 +444,11 @@ def hover_mask(al: Aligned, speed_mps: float = 1.0, climb_mps: float = 0.5, rate
 def _highpass(x: np.ndarray, mask: np.ndarray, t: np.ndarray, fs: float) -> np.ndarray:
     from scipy.signal import butter, sosfiltfilt
 
-    from ..core.vibration_fit import runs_of
+    from ..core.vibration_fit import MAX_STEP, runs_of
 
     out = np.full_like(x, np.nan)
     sos = butter(4, PSD_MIN_HZ, btype="highpass", fs=fs, output="sos")
-    for r in runs_of(np.ones(len(t), bool), t, 1.5 / fs):
+    for r in runs_of(np.ones(len(t), bool), t, MAX_STEP / fs):
         if r.stop - r.start > 60:
             out[r] = sosfiltfilt(sos, x[r], axis=0)
     return out

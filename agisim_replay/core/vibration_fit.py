@@ -61,11 +61,16 @@ Array = np.ndarray
 
 RESIDUAL_FLOOR = 0.1  #: the vibration's PSD is at least this fraction of the residual's (see step 1)
 EDGE_S = 5.0  #: s left out at both ends of every stretch of the mask (take-off, landing)
+#: longest step, in sample periods, inside a stretch: a single dropped sample (2 periods) does not
+#: end one (PX4's sensor_combined drops 1.6 % of its samples on a shared real log, so stretches
+#: cut at every drop would be ~0.3 s long); the Welch segments then run across the drop, a time
+#: shift of one sample in ~60 that smears a spectrum far less than its estimation variance
+MAX_STEP = 2.5
 
 
 def _trim_edges(mask: Array, t: Array, fs: float, edge_s: float) -> Array:
     out = mask.copy()
-    for run in runs_of(mask, t, 1.5 / fs):
+    for run in runs_of(mask, t, MAX_STEP / fs):
         a, b = run.start, run.stop
         out[a:min(b, int(np.searchsorted(t, t[a] + edge_s, side="left")) + 0)] = False
         out[max(a, int(np.searchsorted(t, t[b - 1] - edge_s, side="right"))):b] = False
@@ -102,7 +107,7 @@ def welch_runs(x: Array, mask: Array, t_s: Array, fs_hz: float, nperseg: int) ->
     total = None
     count = 0
     f = np.fft.rfftfreq(nperseg, 1.0 / fs_hz)
-    for r in runs_of(mask, t_s, 1.5 / fs_hz):
+    for r in runs_of(mask, t_s, MAX_STEP / fs_hz):
         n = r.stop - r.start
         if n < nperseg:
             continue
@@ -170,7 +175,7 @@ def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal
     lo, hi = fit_min, 0.95 * 0.5 * fs
     peaks: list[tuple[float, float, Array]] = []
     excess, us = [], []
-    for run in runs_of(mask, t, 1.5 / fs):
+    for run in runs_of(mask, t, MAX_STEP / fs):
         for a in range(run.start, run.stop - n + 1, max(1, int(round(2.0 * fs)))):
             seg = r[a:a + n] - r[a:a + n].mean(axis=0)
             P = scale * np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2
@@ -248,7 +253,7 @@ def _bandpass(r: Array, mask: Array, t: Array, fs: float, f_lo: float) -> Array:
 
     out = np.zeros_like(r)
     sos = butter(4, f_lo, btype="highpass", fs=fs, output="sos")
-    for run in runs_of(mask, t, 1.5 / fs):
+    for run in runs_of(mask, t, MAX_STEP / fs):
         if run.stop - run.start > 60:
             out[run] = sosfiltfilt(sos, r[run], axis=0)
     return out
@@ -268,6 +273,21 @@ def _acf_time(e: Array, fs: float, min_s: float, max_s: float) -> float:
     return float(min(max(lag, min_s), max_s))
 
 
+MIN_SEGMENTS = 16  #: Welch averages the fitted spectrum needs at least (see _fit_segment)
+
+
+def _fit_segment(mask: Array, t: Array, fs: float) -> int:
+    """Welch segment of the fit: ~10 s (the power of two nearest), shorter where the flight is too
+    short to average MIN_SEGMENTS of them: a spectrum from K averages scatters by ~4.3/sqrt(K) dB
+    per bin (a single periodogram: 5.6 dB, and its log is biased by -2.5 dB), and the fit's model
+    must be far inside the 3 dB it is judged by; at least 64 samples."""
+    lengths = [s.stop - s.start for s in runs_of(mask, t, MAX_STEP / fs)]
+    nper = min(segment_length(fs, 10.0), 2 ** int(math.log2(max(max(lengths, default=0), 16))))
+    while nper > 64 and sum(max(0, 1 + (n - nper) // (nper // 2)) for n in lengths) < MIN_SEGMENTS:
+        nper //= 2
+    return nper
+
+
 def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, transfer2: Callable[[Array], Array],
                motor: MotorSignal | None = None, fit_min_hz: float = 2.0, line_db: float = 6.0,
                edge_s: float = EDGE_S) -> SensorVibration:
@@ -279,8 +299,7 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
     rec, sim = np.asarray(rec, float), np.asarray(sim, float)
     r = rec - sim
     m = _trim_edges(np.asarray(mask, bool), t, fs_hz, edge_s)
-    longest = max((s.stop - s.start for s in runs_of(m, t, 1.5 / fs_hz)), default=0)
-    nper = min(segment_length(fs_hz, 10.0), 2 ** int(math.log2(max(longest, 16))))
+    nper = _fit_segment(m, t, fs_hz)
     f, P_res, nseg = welch_runs(r, m, t, fs_hz, nper)
     if nseg == 0:
         raise ValueError("no stretch of the flight is long enough to estimate a spectrum")
@@ -327,7 +346,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     kern = np.ones(w) / w
     p = np.column_stack([np.convolve(rb[:, j] ** 2, kern, mode="same") for j in range(3)])
     keep = m.copy()
-    for run in runs_of(m, t, 1.5 / fs):  # the filter's and the window's edges
+    for run in runs_of(m, t, MAX_STEP / fs):  # the filter's and the window's edges
         keep[run.start:min(run.stop, run.start + w)] = False
         keep[max(run.start, run.stop - w):run.stop] = False
     if keep.sum() < 4 * w:

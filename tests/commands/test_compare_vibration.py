@@ -160,3 +160,28 @@ def test_a_fit_on_one_half_predicts_the_other(name: str) -> None:
     d = _psd_db(t, al1.acc_sim_raw - al1.acc_truth_raw, al1.acc_rec_raw - al1.acc_truth_raw, second, fs)
     print(f"\n{name}: first-half model against the second half: accel {np.round(d, 2)} dB")
     assert all(v is not None and v < 3.0 for v in d), d
+
+
+PX4_QUADS = {"px4_ascend_test.ulg": {}, "px4_auterion_quadrotor_local.ulg": {"origin": "47.0,8.0,500"}}
+
+
+@pytest.mark.parametrize("name", sorted(PX4_QUADS))
+def test_the_fit_holds_on_real_px4_quads_at_their_own_rate(name: str) -> None:
+    """The class beyond the two 25 Hz ArduCopter logs: two real PX4 quads whose sensor_combined is
+    at 187.5 and 222 Hz (2 Hz … 94 / 111 Hz), one with 13 s of steady flight (the fit must still
+    average enough Welch segments), one dropping 1.6 % of its samples (a drop must not end a
+    stretch). Measured: residual PSD distance 2.25–2.59 dB (ascend) and 1.12–1.51 dB (auterion),
+    from 77–79 and 55–60 dB without vibration. (Gyro correlation below 5 Hz, not asserted here:
+    ascend 0.9942→0.9922, 0.9853→0.9812, 0.9951→0.9950; auterion within 0.0002.)"""
+    from agisim_replay.commands.compare import compare_log
+
+    path = LOGS / name
+    if not path.is_file():
+        pytest.skip(f"shared log {name} not found at {LOGS}")
+    fit, _ = compare_log(str(path), vibration="fit", source_options=PX4_QUADS[name])
+    res = fit["vibration"]["residual_psd_db"]["accel"]
+    print(f"\n{name}: residual PSD distance accel {res}, gyro {fit['vibration']['residual_psd_db']['gyro']}; "
+          f"accel psd_db {[fit['accel']['air'][a]['psd_db'] for a in 'xyz']}")
+    for ax in "xyz":
+        assert res[ax] < 3.0, (ax, res)
+        assert fit["accel"]["air"][ax]["psd_db"] < 3.0
