@@ -273,14 +273,16 @@ def _acf_time(e: Array, fs: float, min_s: float, max_s: float) -> float:
     return float(min(max(lag, min_s), max_s))
 
 
-MIN_SEGMENTS = 16  #: Welch averages the fitted spectrum needs at least (see _fit_segment)
+MIN_SEGMENTS = 8  #: Welch averages the fitted spectrum needs at least (see _fit_segment)
 
 
 def _fit_segment(mask: Array, t: Array, fs: float) -> int:
     """Welch segment of the fit: ~10 s (the power of two nearest), shorter where the flight is too
     short to average MIN_SEGMENTS of them: a spectrum from K averages scatters by ~4.3/sqrt(K) dB
-    per bin (a single periodogram: 5.6 dB, and its log is biased by -2.5 dB), and the fit's model
-    must be far inside the 3 dB it is judged by; at least 64 samples."""
+    per bin (a single periodogram: 5.6 dB, and its log is biased by -2.5 dB; 8: 1.5 dB, ~0.7 dB
+    after the fit's 5-bin smoothing), and the model must be far inside the 3 dB it is judged by;
+    more averages would cost resolution the broadband shape needs (16 moved a 65 s flight's
+    first-half prediction from 2.2 to 2.9 dB); at least 64 samples."""
     lengths = [s.stop - s.start for s in runs_of(mask, t, MAX_STEP / fs)]
     nper = min(segment_length(fs, 10.0), 2 ** int(math.log2(max(max(lengths, default=0), 16))))
     while nper > 64 and sum(max(0, 1 + (n - nper) // (nper // 2)) for n in lengths) < MIN_SEGMENTS:

@@ -10,8 +10,8 @@ within 10 % (the mean of 4 seeds). Measured (seed 0 unless said):
 ===========================  ===========  ===========  ===========  ===========
 statistic (sim / rec)         ap36 x       ap36 y       ap344 x      ap344 y
 ===========================  ===========  ===========  ===========  ===========
-residual PSD distance (dB)    0.84         0.57         0.94         0.71
-(z: 1.48 and 1.68 dB)
+residual PSD distance (dB)    0.84         0.57         1.03         0.72
+(z: 1.48 and 1.71 dB)
 second half from first half   1.64         1.17         1.84         1.74
 (z: 2.55 and 2.22 dB)
 hover band RMS, 4 seeds       −0.4 %       +12.4 %      +9.4 %       +5.2 %
@@ -170,7 +170,7 @@ def test_the_fit_holds_on_real_px4_quads_at_their_own_rate(name: str) -> None:
     """The class beyond the two 25 Hz ArduCopter logs: two real PX4 quads whose sensor_combined is
     at 187.5 and 222 Hz (2 Hz … 94 / 111 Hz), one with 13 s of steady flight (the fit must still
     average enough Welch segments), one dropping 1.6 % of its samples (a drop must not end a
-    stretch). Measured: residual PSD distance 2.25–2.59 dB (ascend) and 1.12–1.51 dB (auterion),
+    stretch). Measured: residual PSD distance 1.99–2.08 dB (ascend) and 1.20–1.60 dB (auterion),
     from 77–79 and 55–60 dB without vibration. (Gyro correlation below 5 Hz, not asserted here:
     ascend 0.9942→0.9922, 0.9853→0.9812, 0.9951→0.9950; auterion within 0.0002.)"""
     from agisim_replay.commands.compare import compare_log
