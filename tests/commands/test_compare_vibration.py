@@ -172,7 +172,7 @@ def test_the_fit_holds_on_real_px4_quads_at_their_own_rate(name: str) -> None:
     average enough Welch segments), one dropping 1.6 % of its samples (a drop must not end a
     stretch). Measured: residual PSD distance 1.99–2.08 dB (ascend) and 1.20–1.60 dB (auterion),
     from 77–79 and 55–60 dB without vibration. (Gyro correlation below 5 Hz, not asserted here:
-    ascend 0.9942→0.9922, 0.9853→0.9812, 0.9951→0.9950; auterion within 0.0002.)"""
+    ascend 0.9942→0.9914, 0.9853→0.9800, 0.9951→0.9950; auterion within 0.0002.)"""
     from agisim_replay.commands.compare import compare_log
 
     path = LOGS / name
