@@ -213,7 +213,7 @@ def _detect_lines(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal
     ex = np.array([p[2] for p in peaks])
     power = ex.sum(axis=1)
     free = np.ones(len(f), bool)
-    out = []
+    out: list[tuple[float, float, float, Array, float, Array]] = []
     tol = 2.0 * df
     u_span = float(np.ptp(u)) if motor is not None else 0.0
     while free.any() and len(out) < max_lines:
