@@ -94,3 +94,19 @@ def test_fit_from_a_log_writes_a_model_that_replays(tmp_path: Path, capsys: pyte
     out = tmp_path / "run.csv"
     assert main([str(log), "--vibration", "fit", "--imu", "none", "--gimbal", "off", "--out", str(out), "-q"]) == 0
     assert out.stat().st_size > 0
+
+
+def test_a_log_too_slow_for_the_vibration_band(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """An IMU logged at 4 Hz (Nyquist 2 Hz) has no band above 2 Hz: compare reports no band
+    statistics (None) rather than failing, and ``--vibration fit`` is refused in one line."""
+    pytest.importorskip("pymavlink")
+    from test_dataflash import rocking_log
+
+    log = rocking_log(tmp_path / "slow.bin", duration_s=40.0, imu_hz=4.0)
+    assert main(["compare", str(log), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert all(out["accel"]["air"][ax]["psd_db"] is None for ax in "xyz")
+    assert all(out["hover"][ax]["band_rms_rec"] is None for ax in "xy") or out["hover"]["n"] == 0
+    assert main(["compare", str(log), "--vibration", "fit"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no band above 2 Hz" in err[0], err

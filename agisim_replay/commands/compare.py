@@ -441,19 +441,6 @@ def hover_mask(al: Aligned, speed_mps: float = 1.0, climb_mps: float = 0.5, rate
     return flight_mask(al) & (al.speed_h < speed_mps) & (np.abs(al.climb) < climb_mps) & (rate < rate_rps)
 
 
-def _highpass(x: np.ndarray, mask: np.ndarray, t: np.ndarray, fs: float) -> np.ndarray:
-    from scipy.signal import butter, sosfiltfilt
-
-    from ..core.vibration_fit import MAX_STEP, runs_of
-
-    out = np.full_like(x, np.nan)
-    sos = butter(4, PSD_MIN_HZ, btype="highpass", fs=fs, output="sos")
-    for r in runs_of(np.ones(len(t), bool), t, MAX_STEP / fs):
-        if r.stop - r.start > 60:
-            out[r] = sosfiltfilt(sos, x[r], axis=0)
-    return out
-
-
 def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
     """RMS about the mean and kurtosis of f_x, f_y in hover, recorded and simulated, whole band and
     high-passed at PSD_MIN_HZ ("band")."""
@@ -461,8 +448,11 @@ def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
 
     m = hover_mask(al)
     out: dict[str, Any] = {"n": int(m.sum())}
-    rec_b = _highpass(al.acc_rec_raw, m, al.t_s, fs_hz)
-    sim_b = _highpass(al.acc_sim_raw, m, al.t_s, fs_hz)
+    from ..core.vibration_fit import highpass_runs
+
+    whole = np.ones(len(al.t_s), bool)  # filtered over every stretch, then taken in hover
+    rec_b = highpass_runs(al.acc_rec_raw, whole, al.t_s, fs_hz, PSD_MIN_HZ, np.nan)
+    sim_b = highpass_runs(al.acc_sim_raw, whole, al.t_s, fs_hz, PSD_MIN_HZ, np.nan)
     mb = m & np.all(np.isfinite(rec_b), axis=1)
     for j, ax in ((0, "x"), (1, "y")):
         d: dict[str, Any] = {}

@@ -248,14 +248,19 @@ def _detect_lines(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal
     return out
 
 
-def _bandpass(r: Array, mask: Array, t: Array, fs: float, f_lo: float) -> Array:
+def highpass_runs(x: Array, mask: Array, t: Array, fs: float, f_lo: float, fill: float = 0.0) -> Array:
+    """``x`` (N, C) high-passed at ``f_lo`` Hz (4-pole Butterworth, zero phase) over each stretch
+    of ``mask`` longer than 60 samples; ``fill`` elsewhere, and everywhere when ``f_lo`` is not
+    below the Nyquist frequency fs/2 (a log that slow has no such band)."""
     from scipy.signal import butter, sosfiltfilt
 
-    out = np.zeros_like(r)
+    out = np.full_like(x, fill)
+    if not f_lo < 0.5 * fs:
+        return out
     sos = butter(4, f_lo, btype="highpass", fs=fs, output="sos")
     for run in runs_of(mask, t, MAX_STEP / fs):
         if run.stop - run.start > 60:
-            out[run] = sosfiltfilt(sos, r[run], axis=0)
+            out[run] = sosfiltfilt(sos, x[run], axis=0)
     return out
 
 
@@ -297,6 +302,9 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
     at ``t_s`` (N,) where ``mask`` (N,) holds, recorded at ``fs_hz``; ``transfer2(f)`` =
     |H_obs(f)|² (see the module docstring). The first and last ``edge_s`` of every stretch of the
     mask are left out (take-off and touchdown: contact transients, not the airframe's vibration)."""
+    if not fit_min_hz < 0.5 * fs_hz:
+        raise ValueError(f"the recorded IMU at {fs_hz:.3g} Hz has no band above {fit_min_hz:g} Hz to fit "
+                         f"(its Nyquist frequency is {0.5 * fs_hz:.3g} Hz)")
     t = np.asarray(t_s, float)
     rec, sim = np.asarray(rec, float), np.asarray(sim, float)
     r = rec - sim
@@ -343,7 +351,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
               bb: Array, f: Array, lines: list[Line], transfer2_at: Callable[[float], float]) -> Envelope:
     nq = len(FEATURES)
     r = rec - sim
-    rb = _bandpass(r, m, t, fs, f_lo)
+    rb = highpass_runs(r, m, t, fs, f_lo)
     w = max(3, int(round(fs)))  # 1 s
     kern = np.ones(w) / w
     p = np.column_stack([np.convolve(rb[:, j] ** 2, kern, mode="same") for j in range(3)])
@@ -380,8 +388,8 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     # the vibration's own fourth cumulant, decomposed like its spectrum (step 1): k4(v) =
     # (k4(r) + k4(rec) - k4(sim)) / 2 for rec = m + v, sim = m + ε, all independent
     v_r, k_r = _cumulants(rb[keep])
-    v_a, k_a = _cumulants(_bandpass(rec, m, t, fs, f_lo)[keep])
-    v_s, k_s = _cumulants(_bandpass(sim, m, t, fs, f_lo)[keep])
+    v_a, k_a = _cumulants(highpass_runs(rec, m, t, fs, f_lo)[keep])
+    v_s, k_s = _cumulants(highpass_runs(sim, m, t, fs, f_lo)[keep])
     var_v = np.maximum(0.5 * (v_r + v_a - v_s), RESIDUAL_FLOOR * v_r)
     kurt_v = 3.0 + 0.5 * (k_r + k_a - k_s) / np.where(var_v > 0, var_v, 1.0) ** 2
     sigma, norm = np.zeros(3), np.ones(3)
