@@ -81,8 +81,9 @@ def test_cli_json_is_stable_and_plot_is_a_png(biased_log: Path, tmp_path: Path,
         for where in ("air", "ground"):
             assert set(out[kind][where]) == {"x", "y", "z"}
             for ax in "xyz":
-                assert set(out[kind][where][ax]) == {"bias", "rms", "corr", "n"}
-    for key in ("log", "imu", "lowpass_hz", "vehicle_lpf_hz", "sim_rate_hz", "samples", "offset_m"):
+                extra = {"psd_db"} if where == "air" else set()
+                assert set(out[kind][where][ax]) == {"bias", "rms", "corr", "n"} | extra
+    for key in ("log", "imu", "lowpass_hz", "vehicle_lpf_hz", "sim_rate_hz", "samples", "offset_m", "hover"):
         assert key in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (tmp_path / "cmp.png.partial").exists()
@@ -250,7 +251,9 @@ def test_a_log_all_on_the_ground_gives_null_air_statistics(tmp_path: Path,
     out = json.loads(capsys.readouterr().out)
     assert out["samples"]["air"] == 0 and out["samples"]["ground"] > 200
     for kind in ("gyro", "accel"):
-        assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0} for ax in "xyz")
+        # no air: no PSD distance either (psd_db, issue 19)
+        assert all(out[kind]["air"][ax] == {"bias": None, "rms": None, "corr": None, "n": 0, "psd_db": None}
+                   for ax in "xyz")
     # at rest the simulated gyro is the constant earth rate: no correlation to speak of
     assert all(out["gyro"]["ground"][ax]["corr"] is None for ax in "xyz")
 
