@@ -177,14 +177,9 @@ _TOP_KEYS = {f for f in ("source", "outputs", "imu_rate_hz", "kinematics", "gimb
 
 def load_config_file(path: str) -> dict[str, Any]:
     """Read and check a TOML config: unknown keys are a UsageError."""
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise UsageError(f"config file {path} not found") from None
-    except tomllib.TOMLDecodeError as err:
-        raise UsageError(f"config file {path} is not valid TOML: {err}") from err
-    return check_config(data, path)
+    from .tomlfile import read_toml
+
+    return check_config(read_toml(path, "config file"), path)
 
 
 def check_config(data: dict[str, Any], origin: str) -> dict[str, Any]:

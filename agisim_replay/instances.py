@@ -36,6 +36,7 @@ import numpy as np
 
 from .errors import UsageError
 from .records import GimbalGeometry
+from .tomlfile import check_keys
 
 Array = np.ndarray
 MOUNTS = ("gimbal", "body")
@@ -112,10 +113,7 @@ def parse_instance(table: dict[str, Any], index: int, run: Any) -> ImuInstance:
     """One ``[[imu]]`` table (defaults from the run's config ``run``); UsageError naming the key."""
     if not isinstance(table, dict):
         raise UsageError(f"[[imu]] entry {index + 1} must be a table, got {table!r}")
-    unknown = sorted(set(table) - set(INSTANCE_KEYS))
-    if unknown:
-        raise UsageError(f"unknown key(s) in [[imu]] entry {index + 1}: {', '.join(unknown)} "
-                         f"(known: {', '.join(INSTANCE_KEYS)})")
+    check_keys(table, INSTANCE_KEYS, f"[[imu]] entry {index + 1}")
     name = table.get("name")
     if not isinstance(name, str) or not _NAME.match(name):
         raise UsageError(f"[[imu]] entry {index + 1} needs a name of letters, digits and _ "

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import csv
 import math
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -61,6 +60,7 @@ from ...core import earth
 from ...core.trajectory import GeodeticTrajectory
 from ...errors import InputError, UsageError, finite_number
 from ...plugins import Segment, TruthSource
+from ...tomlfile import check_keys, read_toml
 
 G0 = 9.80665
 INITIAL_KEYS = {"lat_deg": 0.0, "lon_deg": 0.0, "h_m": 0.0, "speed_mps": 0.0, "heading_deg": 0.0,
@@ -156,10 +156,7 @@ class MotionScript:
     def __init__(self, initial: dict[str, Any], segments: list[dict[str, Any]], name: str) -> None:
         if not isinstance(initial, dict):
             raise UsageError(f"{name}: [initial] must be a table")
-        unknown = sorted(set(initial) - set(INITIAL_KEYS))
-        if unknown:
-            raise UsageError(f"{name}: unknown key(s) in [initial]: {', '.join(unknown)} "
-                             f"(known: {', '.join(INITIAL_KEYS)})")
+        check_keys(initial, INITIAL_KEYS, f"[initial] of {name}")
         ini = dict(INITIAL_KEYS)
         for k in INITIAL_KEYS:
             if k == "attitude":
@@ -372,14 +369,11 @@ def _read(path: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
                 return {k.strip(): v.strip() for k, v in r.items() if k and k.strip() != "kind" and v and v.strip()}
 
             return clean(initial[0]), [clean(r) for r in segs]
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
     except FileNotFoundError:
         raise UsageError(f"motion file {path} not found") from None
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(f"cannot read motion file {path}: {err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise UsageError(f"motion file {path} is not valid TOML: {err}") from err
+    data = read_toml(path, "motion file")
     unknown = sorted(set(data) - {"initial", "segment"})
     if unknown:
         raise UsageError(f"{path}: unknown table(s) {', '.join(unknown)} (known: initial, segment)")

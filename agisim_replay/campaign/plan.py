@@ -15,7 +15,6 @@ import hashlib
 import itertools
 import json
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 from .. import __version__
 from ..errors import AgisimError, UsageError
 from ..plugins import split_scheme
+from ..tomlfile import read_toml
 
 #: RunConfig fields that may be an axis (scalars) and tables whose keys may be axes
 SCALAR_AXES = ("source", "imu_rate_hz", "kinematics", "gimbal", "imu", "seed", "start_s", "duration_s", "chunk_s")
@@ -77,15 +77,7 @@ class Plan:
 def load_plan(path: str | os.PathLike[str]) -> Plan:
     """Read ``path`` and expand it; any mistake in the plan is a one-line UsageError."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UsageError(f"plan {p} not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise UsageError(f"cannot read plan {p}: {err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise UsageError(f"plan {p} is not valid TOML: {err}") from err
-    return plan_from_dict(data, str(p), base_dir=p.resolve().parent)
+    return plan_from_dict(read_toml(p, "plan"), str(p), base_dir=p.resolve().parent)
 
 
 def plan_from_dict(data: dict[str, Any], origin: str = "<plan>", base_dir: str | os.PathLike[str] = ".") -> Plan:
