@@ -326,7 +326,6 @@ class Simulation:
             source = make_run_source(config, [i.model.params for i in self.imus], self.plan.grid_rate_hz)
         self.source = source
         self.samples = 0
-        self.gnss = self.imus[0].gnss
         #: facts learnt while the run goes (RunInfo.report): the gimbal's limit counts
         self.report: dict[str, Any] = {}
         # vibration and the sensor's front end: one model (a fit is made once), a stage per IMU
