@@ -482,17 +482,17 @@ class Simulation:
                 if closed is not None and imu is self._loop_imu:
                     meas, imu.err = closed
                 else:
-                    sensed = true if imu.sensing is None else imu.sensing.apply(t_end, true, nodes)
+                    sensed = true if imu.sensing is None else imu.sensing.apply(t_end, true, nodes, plat)
                     meas, imu.err = apply_errors(sensed, imu.dt_s, imu.model, imu.err)
                 t_s = t_out
             else:
                 rows, true = self._decimate(imu, ks, true)
                 if len(rows) == 0:
                     continue
-                sensed = true if imu.sensing is None else imu.sensing.apply(t_end[rows], true)
+                imu_truth, plat, ang = _take_pose(imu_truth, rows), _take_pose(plat, rows), ang[rows]
+                sensed = true if imu.sensing is None else imu.sensing.apply(t_end[rows], true, None, plat)
                 meas, imu.err = apply_errors(sensed, imu.dt_s, imu.model, imu.err)
                 t_s = t_out[rows]
-                imu_truth, plat, ang = _take_pose(imu_truth, rows), _take_pose(plat, rows), ang[rows]
                 extra = {k: v[rows] for k, v in extra.items()}
             chunk = ImuChunk(
                 t0_ns=epoch, t_s=t_s, dt_s=np.full(len(t_s), imu.dt_s), meas=meas, true=true,

@@ -1,5 +1,6 @@
 """Vibration and front-end throughput: exact mode at 200 Hz output with a vibration model of
-motor lines and a broadband floor to 500 Hz (built below: 1 m/s² RMS and two blade-pass lines), through
+motor lines and a broadband floor to 500 Hz (built below: 1 m/s² RMS and two blade-pass lines, an
+envelope by flight phase), through
 the ICM-42688-P front end (ODR 1 kHz, 2nd-order UI filter at 250 Hz, PX4-style integration), on
 one hour of ``synthetic:turn`` with the sine gimbal and Table 2 errors, to ``null:``. Prints
 samples/s (wall and CPU) for the plain run and with the stages, and the peak RSS. Target
@@ -16,18 +17,24 @@ import time
 
 import numpy as np
 
-from agisim_replay.core.vibration import Line, SensorVibration, VibrationModel
+from agisim_replay.core.vibration import Envelope, Line, SensorVibration, VibrationModel
 from agisim_replay.pipeline import RunConfig, run
+
+#: an envelope as a fit leaves it (random log-amplitude, and by flight phase: level and spread
+#: differ between hover and moving flight, so the run computes the phase from the platform)
+ENVELOPE = Envelope(sigma=0.2, tau_s=1.0, gamma=0.1, sigma_moving=0.3, moving_share=0.5)
 
 
 def quad_model() -> VibrationModel:
-    """A broadband floor to 500 Hz and two motor lines per sensor (blade pass 140 Hz, 2x 280 Hz)."""
+    """A broadband floor to 500 Hz and two motor lines per sensor (blade pass 140 Hz, 2x 280 Hz),
+    the envelope by flight phase (ENVELOPE)."""
     f = np.linspace(0.0, 500.0, 501)
     acc = np.full((len(f), 3), 2e-3)  # (m/s²)²/Hz: 1 m/s² RMS over 500 Hz
     gyr = np.full((len(f), 3), 2e-6)  # (rad/s)²/Hz
     lines_a = (Line(140.0, [1.5, 1.5, 3.0], 4.0), Line(280.0, [0.8, 0.8, 1.5], 6.0))
     lines_g = (Line(140.0, [0.02, 0.02, 0.01], 4.0), Line(280.0, [0.01, 0.01, 0.005], 6.0))
-    return VibrationModel(SensorVibration(f, acc, lines_a), SensorVibration(f, gyr, lines_g), "benchmark quad")
+    return VibrationModel(SensorVibration(f, acc, lines_a, ENVELOPE), SensorVibration(f, gyr, lines_g, ENVELOPE),
+                          "benchmark quad")
 
 
 def timed(cfg: RunConfig) -> tuple[int, float, float]:

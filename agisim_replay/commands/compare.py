@@ -83,6 +83,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt, lfilter, lfilter_zi
 
 from ..core.resets import violent_mask
+from ..core.vibration import HOVER_CLIMB_MPS, HOVER_RATE_RPS, HOVER_SPEED_MPS
 from ..errors import SinkError, SourceError, UsageError
 
 AXES = ("x", "y", "z")
@@ -428,10 +429,13 @@ def flight_mask(al: Aligned) -> np.ndarray:
     return al.air & ~_grow(~al.air, al.t_s, EDGE_S, EDGE_S)
 
 
-HOVER_RATE = 0.5  #: rad/s, 2 s RMS of the simulated motion's angular rate below which a copter holds its attitude
+#: rad/s, 2 s RMS of the simulated motion's angular rate below which a copter holds its attitude
+#: (with the speed and climb bounds: the vibration model's own, core.vibration.HOVER_*)
+HOVER_RATE = HOVER_RATE_RPS
 
 
-def hover_mask(al: Aligned, speed_mps: float = 1.0, climb_mps: float = 0.5, rate_rps: float = HOVER_RATE) -> np.ndarray:
+def hover_mask(al: Aligned, speed_mps: float = HOVER_SPEED_MPS, climb_mps: float = HOVER_CLIMB_MPS,
+               rate_rps: float = HOVER_RATE) -> np.ndarray:
     """Hover: steady flight (:func:`flight_mask`) holding position and attitude: the logged ground
     speed below ``speed_mps``, the climb rate below ``climb_mps``, the 2 s RMS of the simulated
     angular rate (the navigation solution's) below ``rate_rps``."""
@@ -439,6 +443,19 @@ def hover_mask(al: Aligned, speed_mps: float = 1.0, climb_mps: float = 0.5, rate
     win = max(1, int(round(2.0 * fs)))
     rate = np.sqrt(np.convolve(np.sum(al.gyro_truth_raw ** 2, axis=1), np.ones(win) / win, mode="same"))
     return flight_mask(al) & (al.speed_h < speed_mps) & (np.abs(al.climb) < climb_mps) & (rate < rate_rps)
+
+
+def flight_phase_of(al: Aligned) -> np.ndarray:
+    """The vibration model's flight phase (core.vibration.flight_phase) at the recorded instants:
+    from the logged ground speed and climb rate and the simulated motion's angular rate, started
+    afresh in every stretch between gaps."""
+    from ..core.vibration import flight_phase
+
+    out = np.zeros(len(al.t_s))
+    for r in _runs(al.t_s, 2.5 * float(np.median(np.diff(al.t_s))) if len(al.t_s) > 1 else 1.0):
+        fs = _median_rate(al.t_s[r]) if r.stop - r.start > 1 else 1.0
+        out[r], _ = flight_phase(1.0 / fs, al.speed_h[r], al.climb[r], np.linalg.norm(al.gyro_truth_raw[r], axis=1), None)
+    return out
 
 
 def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
@@ -518,7 +535,7 @@ def fit_aligned(al: Aligned, meta: dict[str, Any], imu: Any, motor: Any = None, 
         what += f"; motors: {motor.source}"
     try:
         return fit_model(al.t_s, {"accel": (al.acc_rec_raw, al.acc_truth_raw), "gyro": (al.gyro_rec_raw, al.gyro_truth_raw)},
-                         al.air, fs, h2, motor, PSD_MIN_HZ, what)
+                         al.air, fs, h2, motor, PSD_MIN_HZ, what, flight_phase_of(al))
     except ValueError as err:
         raise SourceError(f"{source_name}: cannot fit a vibration model: {err}") from err
 

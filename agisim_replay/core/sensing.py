@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
-from ..records import ImuSignals
+from ..records import ImuSignals, PoseTruth
 from .frontend import ChipChannel, FrontEnd, FrontEndChannel, chain_response
-from .vibration import SENSORS, MotorSignal, SensorVibrationStream, VibrationModel
+from .vibration import SENSORS, MotorSignal, SensorVibrationStream, VibrationModel, flight_phase, platform_rate_rps
 
 Array = np.ndarray
 #: the truth at the Lobatto nodes of each interval, for f and omega: (start, interior, end) each
@@ -53,6 +53,10 @@ class SensingStage:
                     return chain_response(f, ch, out_rate_hz, mode)
 
                 self.streams[name] = SensorVibrationStream(name, sv, out_rate_hz, response, R, seed, stream, motor)
+        #: the flight phase's carries (platform attitude, rate RMS and phase), when an envelope follows it
+        self.by_phase = any(vs.env.by_phase for vs in self.streams.values())
+        self._C_last: Array | None = None
+        self._phase_carry: Array | None = None
 
     @property
     def needs_nodes(self) -> bool:
@@ -63,12 +67,23 @@ class SensingStage:
         """A new clean segment: the chip's filters start again (the vibration runs on)."""
         for name, ch in self.channels.items():
             self.carries[name] = ch.initial_carry()
+        self._C_last, self._phase_carry = None, None  # the platform's motion restarts after a gap
 
-    def apply(self, t_end: Array, true: ImuSignals, nodes: Nodes | None = None) -> ImuSignals:
+    def phase(self, platform: PoseTruth, dt_s: float) -> Array:
+        """The flight phase (n,) at the chunk's instants from the platform's truth (carried)."""
+        rate, self._C_last = platform_rate_rps(platform.C_b_n, dt_s, self._C_last)
+        v = platform.v_n
+        m, self._phase_carry = flight_phase(dt_s, np.hypot(v[:, 0], v[:, 1]), -v[:, 2], rate, self._phase_carry)
+        return m
+
+    def apply(self, t_end: Array, true: ImuSignals, nodes: Nodes | None = None,
+              platform: PoseTruth | None = None) -> ImuSignals:
         """Sensed (f, omega) of one chunk: ``t_end`` (n,) s interval ends, ``true`` the error-free
         interval averages, ``nodes`` the truth at each interval's Lobatto nodes for f and omega,
-        each (start (n, 3), interior (2n, 3), end (n, 3)) (needed with a front end)."""
+        each (start (n, 3), interior (2n, 3), end (n, 3)) (needed with a front end), ``platform``
+        the platform's truth at ``t_end`` (the flight phase of an envelope that follows it)."""
         dt = self.dt_s
+        phase = self.phase(platform, dt) if self.by_phase and platform is not None and len(t_end) else None
         out: dict[str, Array] = {}
         subs: dict[int, Array] = {}
         for k, name in enumerate(SENSORS):
@@ -90,7 +105,7 @@ class SensingStage:
                     if lines is not None:
                         x += lines
             if vs is not None:
-                x += vs.broadband(t_end)
+                x += vs.broadband(t_end, phase)
             out[name] = x
         f, w = out["accel"], out["gyro"]
         return ImuSignals(f, w, f * dt, w * dt)

@@ -54,6 +54,58 @@ VIB_KEYS = {"accel_broadband": 3000, "gyro_broadband": 3001, "accel_envelope": 3
 MAX_LINES = 50
 #: the envelope's regressors from the motors (:meth:`MotorSignal.features`)
 FEATURES = ("spread", "throttle_rate")
+#: the flight phase (:func:`flight_phase`): a multirotor hovers while its horizontal speed, climb
+#: rate and angular-rate RMS all stay below these (m/s, m/s, rad/s); ``compare``'s hover statistics
+#: use the same bounds
+HOVER_SPEED_MPS = 1.0
+HOVER_CLIMB_MPS = 0.5
+HOVER_RATE_RPS = 0.5
+#: s, time constant of the rate RMS and of the phase's transitions: a quad's attitude loop settles
+#: in ~0.2-0.3 s, and the vibration's level follows a manoeuvre within that; a lag of 0.5-1 s put
+#: 10-30 % of compare's hover samples (a centred 2 s window) in the moving phase on the shared
+#: copter logs
+PHASE_TAU_S = 0.25
+
+
+def platform_rate_rps(C_b_n: Array, dt_s: float, C_last: Array | None) -> tuple[Array, Array]:
+    """|omega_nb| (n,) rad/s of the platform between consecutive attitudes C_b_n (n, 3, 3) at
+    ``dt_s`` spacing (the rotation angle of R = C_(k-1)ᵀ C_k, atan2(|vee(R - Rᵀ)| / 2, (tr R - 1) / 2),
+    exact at small angles, over dt; the first against ``C_last``, without one the second's); and
+    the last attitude (the carry)."""
+    C = np.asarray(C_b_n, float)
+    if len(C) == 0:
+        return np.zeros(0), (None if C_last is None else np.asarray(C_last, float))  # type: ignore[return-value]
+    prev = np.concatenate([(C[:1] if C_last is None else np.asarray(C_last, float)[None]), C[:-1]], axis=0)
+    R = np.einsum("nki,nkj->nij", prev, C)
+    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    ang = np.arctan2(0.5 * np.linalg.norm(vee, axis=1), 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0))
+    rate = ang / dt_s
+    if C_last is None and len(rate) > 1:
+        rate[0] = rate[1]  # a segment that starts turning starts turning
+    return rate, C[-1].copy()
+
+
+def flight_phase(dt_s: float, speed_h_mps: Array, climb_mps: Array, rate_rps: Array,
+                 carry: Array | None) -> tuple[Array, Array]:
+    """The flight phase m (n,) in [0, 1], 0 hovering, 1 moving: the indicator "horizontal speed,
+    |climb rate| or angular-rate RMS at or above its hover bound" (:data:`HOVER_SPEED_MPS` ...;
+    the RMS a first-order mean of |omega|² over :data:`PHASE_TAU_S`) through a first-order lag
+    of PHASE_TAU_S, sequential over samples ``dt_s`` apart; ``carry`` (2,) = (mean |omega|², m) before
+    the first sample (None: started settled at the first sample). Returns (m, carry)."""
+    from scipy.signal import lfilter
+
+    a = math.exp(-dt_s / PHASE_TAU_S)
+    w2 = np.asarray(rate_rps, float) ** 2
+    if len(w2) == 0:
+        return np.zeros(0), (np.array([np.nan, np.nan]) if carry is None else np.asarray(carry, float))
+    if carry is None or not np.isfinite(carry[0]):
+        carry = np.array([w2[0], np.nan])
+    ms, _ = lfilter([1.0 - a], [1.0, -a], w2, zi=[a * carry[0]])
+    moving = ((np.asarray(speed_h_mps, float) >= HOVER_SPEED_MPS) | (np.abs(np.asarray(climb_mps, float)) >= HOVER_CLIMB_MPS)
+              | (np.sqrt(ms) >= HOVER_RATE_RPS)).astype(float)
+    m0 = moving[0] if not np.isfinite(carry[1]) else carry[1]
+    m, _ = lfilter([1.0 - a], [1.0, -a], moving, zi=[a * m0])
+    return m, np.array([ms[-1], m[-1]])
 
 
 def _rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -138,9 +190,12 @@ class Line:
 
 @dataclass(frozen=True)
 class Envelope:
-    """Slow amplitude of the broadband part per axis j: log g_j = Σ_q beta[j, q] (z_q - z0_q) + s_j,
-    with z (:data:`FEATURES`: the motors' spread and throttle rate, common to the axes) and s_j
-    Gauss–Markov (SD sigma[j], correlation time tau_s, independent per axis); norm[j] = E[g_j²]
+    """Slow amplitude of the broadband part per axis j: log g_j = Σ_q beta[j, q] (z_q - z0_q)
+    + gamma[j] m + s_j, with z (:data:`FEATURES`: the motors' spread and throttle rate, common to
+    the axes), m the flight phase (:func:`flight_phase`: 0 hovering, 1 moving, from the platform's
+    motion) and s_j Gauss–Markov (SD sigma[j] hovering, sigma_moving[j] moving, linear in m between;
+    correlation time tau_s, independent per axis); moving_share: the mean of m over the flight
+    fitted; norm[j] = E[g_j²]
     over the flight fitted; z_sd, z_tau_s describe the regressors there (each drawn as a
     Gauss–Markov process where a run has no motor signal); z_lo, z_hi: the range they covered
     there, to which a run's regressors are clipped (the fit says nothing beyond it: a crash's
@@ -155,20 +210,26 @@ class Envelope:
     z_tau_s: Any = 1.0
     z_lo: Any = -math.inf
     z_hi: Any = math.inf
+    gamma: Any = 0.0
+    sigma_moving: Any = None
+    moving_share: float = 0.0
 
     def __post_init__(self) -> None:
         nq = len(FEATURES)
+        if self.sigma_moving is None:
+            object.__setattr__(self, "sigma_moving", self.sigma)
         try:
             beta = np.broadcast_to(np.asarray(self.beta, float), (3, nq)).copy()
             vec = {k: np.broadcast_to(np.asarray(getattr(self, k), float), (n,)).copy()
                    for k, n in (("z0", nq), ("sigma", 3), ("norm", 3), ("z_sd", nq), ("z_tau_s", nq),
-                                ("z_lo", nq), ("z_hi", nq))}
+                                ("z_lo", nq), ("z_hi", nq), ("gamma", 3), ("sigma_moving", 3))}
         except ValueError as err:
             raise UsageError(f"vibration envelope: bad shape ({err}; beta is 3 x {nq}, sigma and norm 3, "
                              f"z0, z_sd, z_tau_s {nq})") from err
         ok = (np.all(np.isfinite(beta)) and all(np.all(np.isfinite(v)) for k, v in vec.items() if k not in ("z_lo", "z_hi"))
               and not np.any(np.isnan(vec["z_lo"])) and not np.any(np.isnan(vec["z_hi"])) and np.all(vec["z_lo"] <= vec["z_hi"])
               and math.isfinite(self.tau_s) and self.tau_s > 0 and np.all(vec["sigma"] >= 0)
+              and np.all(vec["sigma_moving"] >= 0) and 0.0 <= self.moving_share <= 1.0
               and np.all(vec["norm"] > 0) and np.all(vec["z_sd"] >= 0) and np.all(vec["z_tau_s"] > 0))
         if not ok:
             raise UsageError(f"bad vibration envelope {self!r}")
@@ -178,7 +239,17 @@ class Envelope:
 
     @property
     def is_flat(self) -> bool:
-        return not np.any(self.beta) and not np.any(self.sigma)
+        return not np.any(self.beta) and not np.any(self.sigma) and not self.by_phase
+
+    @property
+    def by_phase(self) -> bool:
+        """True when the level or the spread differs between hover and moving flight."""
+        return bool(np.any(self.gamma) or np.any(self.sigma_moving != self.sigma))
+
+    def phase_power(self) -> Array:
+        """E[exp(2 gamma m + 2 sigma(m)²)] (3,) over a flight that moves ``moving_share`` of its time."""
+        p = self.moving_share
+        return (1.0 - p) * np.exp(2.0 * self.sigma ** 2) + p * np.exp(2.0 * self.gamma + 2.0 * self.sigma_moving ** 2)
 
 
 @dataclass(frozen=True)
@@ -239,7 +310,9 @@ class VibrationModel:
                 "f_hz": sv.f_hz.tolist(), "psd": sv.psd.tolist(),
                 "envelope": {"beta": e.beta.tolist(), "z0": e.z0.tolist(), "sigma": e.sigma.tolist(),
                              "tau_s": e.tau_s, "norm": e.norm.tolist(), "z_sd": e.z_sd.tolist(),
-                             "z_tau_s": e.z_tau_s.tolist(), "z_lo": e.z_lo.tolist(), "z_hi": e.z_hi.tolist()},
+                             "z_tau_s": e.z_tau_s.tolist(), "z_lo": e.z_lo.tolist(), "z_hi": e.z_hi.tolist(),
+                             "gamma": e.gamma.tolist(), "sigma_moving": e.sigma_moving.tolist(),
+                             "moving_share": e.moving_share},
                 "lines": [{"f0_hz": ln.f0_hz, "amp": ln.amp.tolist(), "width_hz": ln.width_hz,
                            "slope_hz": ln.slope_hz, "u0": ln.u0} for ln in sv.lines],
             }
@@ -374,10 +447,14 @@ class SensorVibrationStream:
         self.rng_env = _rng(seed, spawn_key(VIB_KEYS[f"{name}_envelope"], stream))
         self.rng_act = _rng(seed, spawn_key(VIB_KEYS[f"{name}_activity"], stream))
         dt = 1.0 / self.fs
-        self.s_last = env.sigma * self.rng_env.standard_normal(3)
+        u0 = self.rng_env.standard_normal(3)
+        self.s_last = env.sigma * u0  # the random log-amplitude (a phase-free envelope)
+        self.u_last = u0  # its unit process (an envelope by phase: scaled by sigma(m))
         self.za_last = env.z_sd * self.rng_act.standard_normal(len(FEATURES))
         if motor is None:  # the regressors are drawn as random processes with the fitted flight's statistics
-            self.norm = np.exp(2.0 * env.sigma ** 2 + 2.0 * ((env.beta * env.z_sd[None, :]) ** 2).sum(axis=1))
+            z_part = 2.0 * ((env.beta * env.z_sd[None, :]) ** 2).sum(axis=1)
+            self.norm = (env.phase_power() * np.exp(z_part) if env.by_phase
+                         else np.exp(2.0 * env.sigma ** 2 + z_part))
         else:
             self.norm = env.norm
         self._dt = dt
@@ -389,15 +466,25 @@ class SensorVibrationStream:
             gm = r.standard_normal(2)
             self.line_state.append(_LineState(gm, gm.copy(), np.array([math.cos(ph), math.sin(ph)])))
 
-    # -- broadband at the output instants t_end (n,)
-    def broadband(self, t_end: Array) -> Array:
+    # -- broadband at the output instants t_end (n,), flight phase ``phase`` (n,) there (:func:`flight_phase`)
+    def broadband(self, t_end: Array, phase: Array | None = None) -> Array:
         n = len(t_end)
         x = self.noise.take(n)
         env = self.env
         if env.is_flat:
             return x / np.sqrt(self.norm) if np.any(self.norm != 1.0) else x
         logg = np.zeros((n, 3))
-        if np.any(env.sigma):
+        if env.by_phase:  # level and spread follow the phase
+            u, self.u_last = gauss_markov(self.rng_env.standard_normal((n, 3)), np.ones(3),
+                                          np.full(3, env.tau_s), self._dt, self.u_last)
+            if phase is None:  # no platform to tell it: the fitted flight's mean phase, at its mean power
+                p = env.moving_share
+                s_p = env.sigma + (env.sigma_moving - env.sigma) * p
+                logg += u * s_p[None, :] + (0.5 * np.log(env.phase_power()) - s_p ** 2)[None, :]
+            else:
+                m = np.asarray(phase, float)[:, None]
+                logg += u * (env.sigma[None, :] + (env.sigma_moving - env.sigma)[None, :] * m) + env.gamma[None, :] * m
+        elif np.any(env.sigma):
             s, self.s_last = gauss_markov(self.rng_env.standard_normal((n, 3)), env.sigma,
                                            np.full(3, env.tau_s), self._dt, self.s_last)
             logg += s
@@ -484,5 +571,6 @@ def _line_rows(w, phi, q, gm, A_last, P, d, sd, cd, R, amp, out):  # pragma: no 
         A_last[0], A_last[1] = g0, g1
 
 
-__all__ = ["FEATURES", "MotorSignal", "Line", "Envelope", "SensorVibration", "VibrationModel", "SensorVibrationStream",
+__all__ = ["FEATURES", "MotorSignal", "flight_phase", "platform_rate_rps", "HOVER_SPEED_MPS", "HOVER_CLIMB_MPS",
+           "HOVER_RATE_RPS", "PHASE_TAU_S", "Line", "Envelope", "SensorVibration", "VibrationModel", "SensorVibrationStream",
            "model_from_dict", "output_psd", "VIB_KEYS", "SENSORS"]

@@ -36,6 +36,13 @@ Per sensor:
    axis (its fourth cumulant decomposed like its spectrum: (k4(r) + k4(rec) − k4(sim))/2, in the
    band) (g = exp(beta_j · (z - z0) + s_j), s_j Gaussian), its correlation time where the
    autocorrelation of e falls below 1/e.
+   By flight phase (given the phase of every sample, :func:`.vibration.flight_phase`): the
+   regression within each phase, and the band variance and kurtosis decomposed in hover and in
+   moving flight apart, so that each phase has its level (their ratio: ``gamma``) and its spread
+   (``sigma``, ``sigma_moving``): a steady hover is close to Gaussian, manoeuvres are not, and
+   one envelope for both carries the manoeuvres' tails into the hover. An axis keeps one envelope
+   where either phase is shorter than MIN_PHASE_S or not mostly vibration (MIN_VIBRATION_SHARE).
+6. The gyro from GYRO_FIT_MIN_HZ (5 Hz) up: below, its residual is the flight's own rotation.
 
 The first and last 5 s of every stretch in the air are left out: take-off and landing (spool-up,
 ground effect, contact) are transients, not the airframe's vibration; on one shared log the
@@ -297,11 +304,13 @@ def _fit_segment(mask: Array, t: Array, fs: float) -> int:
 
 def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, transfer2: Callable[[Array], Array],
                motor: MotorSignal | None = None, fit_min_hz: float = 2.0, line_db: float = 6.0,
-               edge_s: float = EDGE_S) -> SensorVibration:
+               edge_s: float = EDGE_S, phase: Array | None = None) -> SensorVibration:
     """The vibration of one sensor from its recorded ``rec`` and simulated ``sim`` (N, 3) signals
     at ``t_s`` (N,) where ``mask`` (N,) holds, recorded at ``fs_hz``; ``transfer2(f)`` =
     |H_obs(f)|² (see the module docstring). The first and last ``edge_s`` of every stretch of the
-    mask are left out (take-off and touchdown: contact transients, not the airframe's vibration)."""
+    mask are left out (take-off and touchdown: contact transients, not the airframe's vibration).
+    ``phase`` (N,): the flight phase there (:func:`.vibration.flight_phase`), for an envelope
+    by phase (step 5 of the module docstring)."""
     if not fit_min_hz < 0.5 * fs_hz:
         raise ValueError(f"the recorded IMU at {fs_hz:.3g} Hz has no band above {fit_min_hz:g} Hz to fit "
                          f"(its Nyquist frequency is {0.5 * fs_hz:.3g} Hz)")
@@ -336,7 +345,7 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
         ref = psd[np.argmax(~lo)]
         psd[lo] = ref[None, :] * (f[lo, None] / fit_min_hz) ** 4
     env = _envelope(t, rec, sim, m, fs_hz, motor, fit_min_hz, bb, f, lines,
-                    lambda fc: float(transfer2(np.array([fc]))[0]))
+                    lambda fc: float(transfer2(np.array([fc]))[0]), phase)
     return SensorVibration(f, psd, tuple(lines), env)
 
 
@@ -347,8 +356,32 @@ def _cumulants(x: Array) -> tuple[Array, Array]:
     return v, np.mean(x ** 4, axis=0) - 3.0 * v ** 2
 
 
+MIN_PHASE_S = 20.0  #: s of hover and of moving flight (each) the envelope by phase needs (else one phase)
+MIN_VIBRATION_SHARE = 0.5  #: share of the recorded band power in each phase an axis needs for its own phase levels
+
+
+def _band_cumulants(r: Array, rec: Array, sim: Array, sel: Array) -> tuple[Array, Array]:
+    """The vibration's own (variance, kurtosis) per axis on the samples ``sel`` of the band-passed
+    residual, recorded and simulated signals, decomposed like its spectrum (step 1): for rec = m + v,
+    sim = m + ε, all independent, var(v) = (var r + var rec - var sim) / 2 and likewise the fourth
+    cumulant."""
+    v_r, k_r = _cumulants(r[sel])
+    v_a, k_a = _cumulants(rec[sel])
+    v_s, k_s = _cumulants(sim[sel])
+    var_v = np.maximum(0.5 * (v_r + v_a - v_s), RESIDUAL_FLOOR * v_r)
+    return var_v, 3.0 + 0.5 * (k_r + k_a - k_s) / np.where(var_v > 0, var_v, 1.0) ** 2
+
+
+def _sigma_for(k_meas: float, var_bb: float, var_ln: float, k_z: float) -> float:
+    """The random log-amplitude SD that gives broadband + lines the kurtosis ``k_meas`` (lines are
+    Gaussian-like: their complex Gauss–Markov envelope), with regressors of kurtosis factor k_z."""
+    k_bb = 3.0 + (k_meas - 3.0) * ((var_bb + var_ln) / var_bb) ** 2 if var_bb > 0 else 3.0
+    return math.sqrt(max(0.0, math.log(max(k_bb, 1e-9) / (3.0 * k_z)) / 4.0))
+
+
 def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: MotorSignal | None, f_lo: float,
-              bb: Array, f: Array, lines: list[Line], transfer2_at: Callable[[float], float]) -> Envelope:
+              bb: Array, f: Array, lines: list[Line], transfer2_at: Callable[[float], float],
+              phase: Array | None = None) -> Envelope:
     nq = len(FEATURES)
     r = rec - sim
     rb = highpass_runs(r, m, t, fs, f_lo)
@@ -367,6 +400,12 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     z_lo, z_hi = np.zeros(nq), np.zeros(nq)  # no motors: no regressor (beta 0)
     e = ell - ell.mean(axis=0)
     zc = np.zeros((int(keep.sum()), nq))
+    # the phase of each kept sample, where both phases are long enough to be told apart
+    ph = None
+    if phase is not None:
+        ph = np.asarray(phase, float)[keep]
+        if min(int((ph < 0.5).sum()), int((ph >= 0.5).sum())) < max(4 * w, MIN_PHASE_S * fs):
+            ph = None
     if motor is not None:
         z = motor.features(t[keep])
         z0, z_sd = z.mean(axis=0), z.std(axis=0)
@@ -374,9 +413,10 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
         use = z_sd > 0
         zc = z - z0
         if use.any():
-            X = np.column_stack([np.ones(len(z)), zc[:, use]])
-            coef, *_ = np.linalg.lstsq(X, ell, rcond=None)  # (1 + q, 3)
-            beta[:, use] = 0.5 * coef[1:].T  # p ∝ g²
+            # within each phase (the phase's own level is decomposed below, not regressed)
+            X = np.column_stack([np.ones(len(z)), zc[:, use], *(() if ph is None else (ph,))])
+            coef, *_ = np.linalg.lstsq(X, ell, rcond=None)  # (1 + q [+ 1], 3)
+            beta[:, use] = 0.5 * coef[1:1 + int(use.sum())].T  # p ∝ g²
             e = ell - X @ coef
             z_tau = np.array([_acf_time(zc[:, q], fs, 1.0, 60.0) if use[q] else 1.0 for q in range(nq)])
     # per axis: the kurtosis the broadband part must carry so that broadband + lines show the
@@ -385,31 +425,73 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     sel = f >= f_lo
     var_bb = np.trapezoid(bb[sel], f[sel], axis=0) if sel.sum() > 1 else np.zeros(3)
     var_ln = sum((ln.amp ** 2 * float(transfer2_at(ln.f0_hz)) for ln in lines), np.zeros(3)) if lines else np.zeros(3)
-    # the vibration's own fourth cumulant, decomposed like its spectrum (step 1): k4(v) =
-    # (k4(r) + k4(rec) - k4(sim)) / 2 for rec = m + v, sim = m + ε, all independent
-    v_r, k_r = _cumulants(rb[keep])
-    v_a, k_a = _cumulants(highpass_runs(rec, m, t, fs, f_lo)[keep])
-    v_s, k_s = _cumulants(highpass_runs(sim, m, t, fs, f_lo)[keep])
-    var_v = np.maximum(0.5 * (v_r + v_a - v_s), RESIDUAL_FLOOR * v_r)
-    kurt_v = 3.0 + 0.5 * (k_r + k_a - k_s) / np.where(var_v > 0, var_v, 1.0) ** 2
+    # the vibration's own variance and fourth cumulant, decomposed like its spectrum (step 1)
+    rb_k = rb[keep]
+    rec_k, sim_k = highpass_runs(rec, m, t, fs, f_lo)[keep], highpass_runs(sim, m, t, fs, f_lo)[keep]
+    every = np.ones(len(rb_k), bool)
+    var_v, kurt_v = _band_cumulants(rb_k, rec_k, sim_k, every)
     sigma, norm = np.zeros(3), np.ones(3)
+    gamma, sigma_mv = np.zeros(3), np.zeros(3)
+    tau = float(np.median([_acf_time(e[:, j], fs, 1.0, 60.0) for j in range(3)]))
+    if ph is None:
+        for j in range(3):
+            gz = np.exp(zc @ beta[j])
+            k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
+            sigma[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], k_z)
+            norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
+        return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi)
+    # by phase: each phase's own broadband level and spread (the lines keep theirs), the level of
+    # the moving flight against the hover's as gamma; the broadband variance of a phase is the
+    # whole flight's (its spectrum, var_bb) scaled by that phase's decomposed band variance
+    hov, mov = ph < 0.5, ph >= 0.5
+    (var_h, kurt_h), (var_m, kurt_m) = _band_cumulants(rb_k, rec_k, sim_k, hov), _band_cumulants(rb_k, rec_k, sim_k, mov)
+    # an axis whose recorded band is not mostly vibration in either phase keeps one envelope for
+    # both: there the decomposition is a difference of far larger powers, its kurtosis noise
+    # (on a shared log the vertical axis in manoeuvres: 7 % of the recorded band, kurtosis "-19")
+    told = [bool(min(var_h[j] / max(_cumulants(rec_k[hov])[0][j], 1e-300),
+                     var_m[j] / max(_cumulants(rec_k[mov])[0][j], 1e-300)) >= MIN_VIBRATION_SHARE) for j in range(3)]
     for j in range(3):
         gz = np.exp(zc @ beta[j])
-        k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
-        k_meas = float(kurt_v[j])
-        k_bb = 3.0 + (k_meas - 3.0) * ((var_bb[j] + var_ln[j]) / var_bb[j]) ** 2 if var_bb[j] > 0 else 3.0
-        sigma[j] = math.sqrt(max(0.0, math.log(max(k_bb, 1e-9) / (3.0 * k_z)) / 4.0))
-        norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
-    tau = float(np.median([_acf_time(e[:, j], fs, 1.0, 60.0) for j in range(3)]))
-    return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi)
+        if not told[j]:
+            k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
+            sigma[j] = sigma_mv[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], k_z)
+            norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
+            continue
+        bb_all = max(float(var_v[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_v[j]))
+        lv = []
+        for sel, var_p, kurt_p in ((hov, var_h, kurt_h), (mov, var_m, kurt_m)):
+            bb_p = max(float(var_p[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_p[j]))
+            g = gz[sel]
+            k_z = float(np.mean(g ** 4) / np.mean(g ** 2) ** 2)
+            lv.append((_sigma_for(float(kurt_p[j]), var_bb[j] * bb_p / bb_all, var_ln[j], k_z), bb_p, float(np.mean(g ** 2))))
+        (sigma[j], bb_h, g2_h), (sigma_mv[j], bb_m, g2_m) = lv
+        # E_m[g²] / E_h[g²] = bb_m / bb_h with E_p[g²] = mean_p(gz²) exp(2 gamma [p = moving] + 2 sigma_p²)
+        gamma[j] = 0.5 * (math.log(bb_m / bb_h) - math.log(g2_m / g2_h)) - sigma_mv[j] ** 2 + sigma[j] ** 2
+        s_t = sigma[j] + (sigma_mv[j] - sigma[j]) * ph
+        norm[j] = float(np.mean(gz ** 2 * np.exp(2.0 * gamma[j] * ph + 2.0 * s_t ** 2)))
+    return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi, gamma, sigma_mv, float(np.mean(ph)))
+
+
+#: Hz: the gyro's vibration is fitted above this, not from ``fit_min_hz``: below it the gyro's
+#: residual is rotation the navigation solution smoothed away (a 10 Hz solution resolves up to
+#: 5 Hz), i.e. the flight's own motion, and independent noise there would decorrelate the replayed
+#: rotation from the flight (on the shared real logs, fitted from 2 Hz, the gyro's correlation
+#: below 5 Hz fell by up to 0.005; from 5 Hz by at most 0.002, through the tail of compare's low-pass)
+GYRO_FIT_MIN_HZ = 5.0
 
 
 def fit_model(t_s: Array, signals: dict[str, tuple[Array, Array]], mask: Array, fs_hz: float,
               transfer2: dict[str, Callable[[Array], Array]], motor: MotorSignal | None = None,
-              fit_min_hz: float = 2.0, source: str = "") -> VibrationModel:
-    """:func:`fit_sensor` for each sensor in ``signals`` ("accel", "gyro" -> (recorded, simulated))."""
-    parts = {name: fit_sensor(t_s, rec, sim, mask, fs_hz, transfer2[name], motor, fit_min_hz)
-             for name, (rec, sim) in signals.items()}
+              fit_min_hz: float = 2.0, source: str = "", phase: Array | None = None,
+              gyro_fit_min_hz: float = GYRO_FIT_MIN_HZ) -> VibrationModel:
+    """:func:`fit_sensor` for each sensor in ``signals`` ("accel", "gyro" -> (recorded, simulated));
+    the gyro from ``gyro_fit_min_hz`` (none where that is not below the Nyquist frequency)."""
+    parts: dict[str, SensorVibration] = {}
+    for name, (rec, sim) in signals.items():
+        f_lo = max(fit_min_hz, gyro_fit_min_hz) if name == "gyro" else fit_min_hz
+        if name == "gyro" and not f_lo < 0.5 * fs_hz and fit_min_hz < 0.5 * fs_hz:
+            continue  # a log this slow shows no gyro vibration above the motion's band
+        parts[name] = fit_sensor(t_s, rec, sim, mask, fs_hz, transfer2[name], motor, f_lo, phase=phase)
     return VibrationModel(parts.get("accel"), parts.get("gyro"), source)
 
 

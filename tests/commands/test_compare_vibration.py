@@ -5,22 +5,26 @@ has the recorded residual's PSD (recorded − simulated without it) within 3 dB 
 2 Hz … Nyquist on every accelerometer axis, a fit on the first half of the flight predicts the
 second half within 3 dB, the gyro's correlation below 5 Hz stays, and in hover the specific
 force along x and y in the vibration band (high-passed at 2 Hz) has the log's RMS and kurtosis
-within 10 % (the mean of 4 seeds). Measured (seed 0 unless said):
+within 10 % (the mean of 8 seeds). The envelope follows the flight phase (hover or moving, from
+the platform's motion: core.vibration.flight_phase), each phase with its own level and spread.
+Measured (seed 0 unless said):
 
 ===========================  ===========  ===========  ===========  ===========
 statistic (sim / rec)         ap36 x       ap36 y       ap344 x      ap344 y
 ===========================  ===========  ===========  ===========  ===========
-residual PSD distance (dB)    0.84         0.57         1.03         0.72
-(z: 1.48 and 1.71 dB)
-second half from first half   1.64         1.17         1.84         1.74
-(z: 2.55 and 2.22 dB)
-hover band RMS, 4 seeds       −0.4 %       +12.4 %      +9.4 %       +5.2 %
-hover band kurtosis, 4 seeds  −4.0 %       +19.2 %      −11.6 %      +8.0 %
+residual PSD distance (dB)    0.83         0.63         0.97         0.74
+(z: 1.45 and 1.73 dB)
+second half from first half   1.60         1.14         1.86         1.71
+(z: 2.53 and 2.34 dB)
+hover band RMS, 8 seeds       +1.6 %       +7.6 %       +10.8 %      +7.3 %
+hover band kurtosis, 8 seeds  +1.0 %       +8.8 %       −9.7 %       +2.6 %
 ===========================  ===========  ===========  ===========  ===========
 
-Three hover statistics miss the 10 % (xfail below, with the reason). Over the whole band (not
-asserted) the hover RMS is +11 % (ap36 x) and +25 % (ap344 x) because the replayed motion
-itself already exceeds the log there (ap344 x: 0.146 against 0.128 m/s² without any vibration).
+(With one envelope for the whole flight, before: RMS −0.4, +9.4, +11.2, +5.2 % and kurtosis
+−4.0, +18.3, −12.3, +8.0 % over 8 seeds.) One hover statistic misses the 10 % (xfail below, with
+the reason). Over the whole band (not asserted) the hover RMS is +11 % (ap36 x) and +25 %
+(ap344 x) because the replayed motion itself already exceeds the log there (ap344 x: 0.146
+against 0.128 m/s² without any vibration).
 """
 
 from __future__ import annotations
@@ -77,28 +81,26 @@ def test_fitted_vibration_has_the_residuals_spectrum(name: str) -> None:
 
 @pytest.mark.parametrize("name", COPTERS)
 def test_gyro_correlation_below_5hz_stays(name: str) -> None:
-    """The fitted gyro vibration between 2 and 5 Hz is the log's own unexplained content there: as
-    independent noise it lowers the low-passed correlation by var_v / (2 var_sim) ~ 1e-3; it must
-    not do more (measured: 0.0000–0.0021)."""
+    """The gyro's vibration is fitted above 5 Hz (vibration_fit.GYRO_FIT_MIN_HZ: below, its
+    residual is the flight's own rotation), so below 5 Hz it adds only what leaks through the tail
+    of compare's 2-pole low-pass: as independent noise that lowers the low-passed correlation by
+    var_leak / (2 var_sim); measured 0.0003–0.0013 (fitted from 2 Hz, before: 0.0006–0.0021)."""
     r = runs(name)
     for ax in "xyz":
         before, after = r["none"]["gyro"]["air"][ax]["corr"], r["fit"]["gyro"]["air"][ax]["corr"]
         print(f"\n{name} gyro {ax}: corr {before:.4f} -> {after:.4f}")
-        assert after > before - 0.003, (ax, before, after)
+        assert after > before - 0.002, (ax, before, after)
+    assert r["model"]["gyro"]["f_hz"], "the gyro has a vibration model (above 5 Hz)"
 
 
-SEEDS = 4  #: seeds of the hover statistics (the envelope's correlation time is seconds: one seed's
+SEEDS = 8  #: seeds of the hover statistics (the envelope's correlation time is seconds: one seed's
 #: hover kurtosis scatters by 5-8 % (SD over 8 seeds), its RMS by 2-6 %)
 
-#: what the fitted model misses in hover (sim / rec - 1, mean over seeds 0-3; over seeds 0-7 in
-#: brackets): the fit describes the whole steady flight, whose manoeuvres shake the airframe more
-#: than its motor commands explain, and the random part of the envelope carries that into the
-#: hover. Near the bound the seeds decide: ap344 x RMS +9.4 % (+11.2 %) and ap344 y kurtosis
-#: +8.0 % (+12.3 %) pass with 4 seeds, not with 8.
+#: what the fitted model misses in hover (sim / rec - 1, mean over seeds 0-7)
 HOVER_XFAIL = {
-    ("copter_real_ap36dev_hover.bin", "y", "rms"): "band RMS +12.4 % (+9.4 % over 8 seeds)",
-    ("copter_real_ap36dev_hover.bin", "y", "kurtosis"): "band kurtosis +19.2 % (+18.3 % over 8 seeds)",
-    ("copter_real_ap344_crash.bin", "x", "kurtosis"): "band kurtosis -11.6 % (-12.3 % over 8 seeds)",
+    ("copter_real_ap344_crash.bin", "x", "rms"):
+        "band RMS +10.8 %: the replayed motion without vibration already carries 0.041 m/s² RMS in the "
+        "band with a correlation of only 0.13 to the log's, so even the decomposed vibration level adds up to +11 %",
 }
 
 
@@ -171,8 +173,12 @@ def test_the_fit_holds_on_real_px4_quads_at_their_own_rate(name: str) -> None:
     at 187.5 and 222 Hz (2 Hz … 94 / 111 Hz), one with 13 s of steady flight (the fit must still
     average enough Welch segments), one dropping 1.6 % of its samples (a drop must not end a
     stretch). Measured: residual PSD distance 1.99–2.08 dB (ascend) and 1.20–1.60 dB (auterion),
-    from 77–79 and 55–60 dB without vibration. (Gyro correlation below 5 Hz, not asserted here:
-    ascend 0.9942→0.9914, 0.9853→0.9800, 0.9951→0.9950; auterion within 0.0002.)"""
+    from 77–79 and 55–60 dB without vibration. Not asserted: the gyro's correlation below 5 Hz
+    (ascend 0.9942→0.9936, 0.9853→0.9833, 0.9951→0.9951, auterion within 0.0001; fitted from
+    2 Hz it fell by up to 0.0053). Not asserted: their hover has the log's band RMS
+    within −2.6 … +11.3 %, but a sub-Gaussian band (kurtosis 2.51–2.58 on three of the four axes:
+    steady motor lines, a sinusoid's is 1.5) that the model's Gaussian-like lines overshoot by
+    +18 … +43 %."""
     from agisim_replay.commands.compare import compare_log
 
     path = LOGS / name
