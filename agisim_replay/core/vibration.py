@@ -13,10 +13,11 @@ model holds
   and ``s_j`` a Gauss–Markov process (SD ``sigma_j``, correlation time ``tau_s``). The envelope makes the vibration grow where the motors work and gives it the
   heavy tails (kurtosis above 3) a real airframe shows; it is normalised so that the mean power
   over the flight the model came from is the fitted PSD (``norm`` = E[g²] there);
-* narrow lines (motor and blade harmonics): ``amp_j · Re{A(t) exp(i phi(t))}`` with the
-  frequency ``phi'/2π = f0 + slope (u(t) - u0)`` following the throttle ``u`` (a fixed line:
-  slope 0), and A a complex Gauss–Markov envelope (E|A|² = 2) whose bandwidth gives the line its
-  -3 dB width ``width_hz`` (a Lorentzian).
+* narrow lines (motor and blade harmonics): ``sqrt(2) amp_j · cos(phi(t))``, a sinusoid of
+  steady amplitude (RMS ``amp_j``; kurtosis 1.5, as a rotor harmonic shows in a steady hover)
+  with the frequency ``phi'/2π = f0 + slope (u(t) - u0)`` following the throttle ``u`` (a fixed
+  line: slope 0) and a random walk of its phase (the rotor speed's jitter: diffusion
+  D = π ``width_hz`` rad/s, which gives the line a Lorentzian of -3 dB width ``width_hz``).
 
 How the samples are made, so that the output is what the chip and host make of it
 (:mod:`.frontend`): the broadband part is drawn at the *output* rate from the spectrum the
@@ -27,8 +28,9 @@ the noise of block b comes from ``SeedSequence(seed, spawn_key=(key, stream, b +
 chunking gives the same samples bit for bit. Lines are evaluated as exact averages over each ODR
 period (or output interval without a front end) of the piecewise-linear phase and go through the
 chain in the time domain with the truth: a tone above the output's Nyquist aliases as it does in
-the sensor. Envelopes are sequential Gauss–Markov draws from ``SeedSequence(seed,
-spawn_key=(key,))`` (``(key, stream)`` for IMU instance stream > 0), carried.
+the sensor. Envelopes and the lines' phase walks are sequential draws (one per output sample)
+from ``SeedSequence(seed, spawn_key=(key,))`` (``(key, stream)`` for IMU instance stream > 0),
+carried.
 
 Spawn keys 3000–3199 (:data:`VIB_KEYS`): IMU errors use 0–99, the GNSS 1000+, the other
 sensors 2000+, so adding vibration shifts no other stream.
@@ -48,7 +50,7 @@ from .jit import kernel, sincos
 
 Array = np.ndarray
 SENSORS = ("accel", "gyro")
-#: SeedSequence spawn keys: broadband noise blocks, broadband envelope, line envelopes (+ index)
+#: SeedSequence spawn keys: broadband noise blocks, broadband envelope, line phase walks (+ index)
 VIB_KEYS = {"accel_broadband": 3000, "gyro_broadband": 3001, "accel_envelope": 3002, "gyro_envelope": 3003,
             "accel_activity": 3004, "gyro_activity": 3005, "accel_lines": 3100, "gyro_lines": 3150}
 MAX_LINES = 50
@@ -72,17 +74,35 @@ def platform_rate_rps(C_b_n: Array, dt_s: float, C_last: Array | None) -> tuple[
     ``dt_s`` spacing (the rotation angle of R = C_(k-1)ᵀ C_k, atan2(|vee(R - Rᵀ)| / 2, (tr R - 1) / 2),
     exact at small angles, over dt; the first against ``C_last``, without one the second's); and
     the last attitude (the carry)."""
-    C = np.asarray(C_b_n, float)
+    C = np.ascontiguousarray(C_b_n, dtype=float)
     if len(C) == 0:
         return np.zeros(0), (None if C_last is None else np.asarray(C_last, float))  # type: ignore[return-value]
-    prev = np.concatenate([(C[:1] if C_last is None else np.asarray(C_last, float)[None]), C[:-1]], axis=0)
-    R = np.einsum("nki,nkj->nij", prev, C)
-    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    ang = np.arctan2(0.5 * np.linalg.norm(vee, axis=1), 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0))
-    rate = ang / dt_s
+    rate = np.empty(len(C))
+    first = np.ascontiguousarray(C[0] if C_last is None else C_last, dtype=float)
+    _rate_rows(C, first, 1.0 / dt_s, rate)
     if C_last is None and len(rate) > 1:
         rate[0] = rate[1]  # a segment that starts turning starts turning
     return rate, C[-1].copy()
+
+
+@kernel
+def _rate_rows(C, first, inv_dt, out):  # pragma: no cover - compiled
+    """out[k] = angle(C[k-1]ᵀ C[k]) · inv_dt, C[-1] = first."""
+    for k in range(C.shape[0]):
+        tr = 0.0
+        x = 0.0
+        y = 0.0
+        z = 0.0
+        for i in range(3):
+            p0 = first[i, 0] if k == 0 else C[k - 1, i, 0]
+            p1 = first[i, 1] if k == 0 else C[k - 1, i, 1]
+            p2 = first[i, 2] if k == 0 else C[k - 1, i, 2]
+            c0, c1, c2 = C[k, i, 0], C[k, i, 1], C[k, i, 2]
+            tr += p0 * c0 + p1 * c1 + p2 * c2
+            x += p2 * c1 - p1 * c2  # R21 - R12, R = prevᵀ C
+            y += p0 * c2 - p2 * c0  # R02 - R20
+            z += p1 * c0 - p0 * c1  # R10 - R01
+        out[k] = math.atan2(0.5 * math.sqrt(x * x + y * y + z * z), 0.5 * (tr - 1.0)) * inv_dt
 
 
 def flight_phase(dt_s: float, speed_h_mps: Array, climb_mps: Array, rate_rps: Array,
@@ -90,22 +110,35 @@ def flight_phase(dt_s: float, speed_h_mps: Array, climb_mps: Array, rate_rps: Ar
     """The flight phase m (n,) in [0, 1], 0 hovering, 1 moving: the indicator "horizontal speed,
     |climb rate| or angular-rate RMS at or above its hover bound" (:data:`HOVER_SPEED_MPS` ...;
     the RMS a first-order mean of |omega|² over :data:`PHASE_TAU_S`) through a first-order lag
-    of PHASE_TAU_S, sequential over samples ``dt_s`` apart; ``carry`` (2,) = (mean |omega|², m) before
-    the first sample (None: started settled at the first sample). Returns (m, carry)."""
-    from scipy.signal import lfilter
-
-    a = math.exp(-dt_s / PHASE_TAU_S)
-    w2 = np.asarray(rate_rps, float) ** 2
-    if len(w2) == 0:
+    of PHASE_TAU_S (both m_k = (1 - a) x_k + a m_(k-1), a = exp(-dt/tau)), sequential over samples
+    ``dt_s`` apart; ``carry`` (2,) = (mean |omega|², m) before the first sample (None: started
+    settled at the first sample). Returns (m, carry)."""
+    w = np.ascontiguousarray(rate_rps, dtype=float)
+    if len(w) == 0:
         return np.zeros(0), (np.array([np.nan, np.nan]) if carry is None else np.asarray(carry, float))
-    if carry is None or not np.isfinite(carry[0]):
-        carry = np.array([w2[0], np.nan])
-    ms, _ = lfilter([1.0 - a], [1.0, -a], w2, zi=[a * carry[0]])
-    moving = ((np.asarray(speed_h_mps, float) >= HOVER_SPEED_MPS) | (np.abs(np.asarray(climb_mps, float)) >= HOVER_CLIMB_MPS)
-              | (np.sqrt(ms) >= HOVER_RATE_RPS)).astype(float)
-    m0 = moving[0] if not np.isfinite(carry[1]) else carry[1]
-    m, _ = lfilter([1.0 - a], [1.0, -a], moving, zi=[a * m0])
-    return m, np.array([ms[-1], m[-1]])
+    state = np.array([np.nan, np.nan]) if carry is None else np.array(carry, float)
+    m = np.empty(len(w))
+    _phase_rows(np.ascontiguousarray(speed_h_mps, dtype=float), np.ascontiguousarray(climb_mps, dtype=float), w,
+                math.exp(-dt_s / PHASE_TAU_S), HOVER_SPEED_MPS, HOVER_CLIMB_MPS, HOVER_RATE_RPS, state, m)
+    return m, state
+
+
+@kernel
+def _phase_rows(speed, climb, w, a, v_max, c_max, r_max, state, out):  # pragma: no cover - compiled
+    """The two first-order lags of :func:`flight_phase`; ``state`` (mean |omega|², m) in and out
+    (NaN: settle at the first sample)."""
+    ms, m = state[0], state[1]
+    for k in range(w.shape[0]):
+        w2 = w[k] * w[k]
+        if k == 0 and ms != ms:
+            ms = w2
+        ms = (1.0 - a) * w2 + a * ms
+        x = 1.0 if (speed[k] >= v_max or abs(climb[k]) >= c_max or math.sqrt(ms) >= r_max) else 0.0
+        if k == 0 and m != m:
+            m = x
+        m = (1.0 - a) * x + a * m
+        out[k] = m
+    state[0], state[1] = ms, m
 
 
 def _rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
@@ -171,6 +204,7 @@ class MotorSignal:
 @dataclass(frozen=True)
 class Line:
     """A narrow line: frequency ``f0_hz + slope_hz (u - u0)`` with u the throttle (0..1, or rev/s),
+    held within [``f_min_hz``, ``f_max_hz``] (the range a fit saw it in; None: no upper bound),
     RMS ``amp`` (3,) per axis, -3 dB width ``width_hz``."""
 
     f0_hz: float
@@ -178,12 +212,16 @@ class Line:
     width_hz: float = 0.5
     slope_hz: float = 0.0
     u0: float = 0.0
+    f_min_hz: float = 0.0
+    f_max_hz: float | None = None
 
     def __post_init__(self) -> None:
         a = np.broadcast_to(np.asarray(self.amp, float), (3,)).copy()
+        hi = math.inf if self.f_max_hz is None else self.f_max_hz
         if not (math.isfinite(self.f0_hz) and self.f0_hz >= 0 and np.all(np.isfinite(a)) and np.all(a >= 0)
                 and math.isfinite(self.width_hz) and self.width_hz > 0 and math.isfinite(self.slope_hz)
-                and math.isfinite(self.u0)):
+                and math.isfinite(self.u0) and math.isfinite(self.f_min_hz) and 0.0 <= self.f_min_hz <= hi
+                and not math.isnan(hi)):
             raise UsageError(f"bad vibration line (f0 {self.f0_hz!r} Hz, amp {self.amp!r}, width {self.width_hz!r} Hz)")
         object.__setattr__(self, "amp", a)
 
@@ -314,7 +352,8 @@ class VibrationModel:
                              "gamma": e.gamma.tolist(), "sigma_moving": e.sigma_moving.tolist(),
                              "moving_share": e.moving_share},
                 "lines": [{"f0_hz": ln.f0_hz, "amp": ln.amp.tolist(), "width_hz": ln.width_hz,
-                           "slope_hz": ln.slope_hz, "u0": ln.u0} for ln in sv.lines],
+                           "slope_hz": ln.slope_hz, "u0": ln.u0, "f_min_hz": ln.f_min_hz,
+                           **({} if ln.f_max_hz is None else {"f_max_hz": ln.f_max_hz})} for ln in sv.lines],
             }
         return out
 
@@ -458,13 +497,12 @@ class SensorVibrationStream:
         else:
             self.norm = env.norm
         self._dt = dt
-        # lines: each its own envelope stream; response at the line frequency is applied in the chain
+        # lines: each its own phase-walk stream; the response at the line frequency is applied in the chain
         self.line_rngs = [_rng(seed, spawn_key(VIB_KEYS[f"{name}_lines"] + i, stream)) for i in range(len(sv.lines))]
         self.line_state = []
-        for r in self.line_rngs:  # a random start phase and a stationary start of the envelope
+        for r in self.line_rngs:  # a random start phase
             ph = 2.0 * math.pi * float(r.random())
-            gm = r.standard_normal(2)
-            self.line_state.append(_LineState(gm, gm.copy(), np.array([math.cos(ph), math.sin(ph)])))
+            self.line_state.append(_LineState(np.array([math.cos(ph), math.sin(ph)])))
 
     # -- broadband at the output instants t_end (n,), flight phase ``phase`` (n,) there (:func:`flight_phase`)
     def broadband(self, t_end: Array, phase: Array | None = None) -> Array:
@@ -475,15 +513,15 @@ class SensorVibrationStream:
             return x / np.sqrt(self.norm) if np.any(self.norm != 1.0) else x
         logg = np.zeros((n, 3))
         if env.by_phase:  # level and spread follow the phase
-            u, self.u_last = gauss_markov(self.rng_env.standard_normal((n, 3)), np.ones(3),
-                                          np.full(3, env.tau_s), self._dt, self.u_last)
             if phase is None:  # no platform to tell it: the fitted flight's mean phase, at its mean power
                 p = env.moving_share
-                s_p = env.sigma + (env.sigma_moving - env.sigma) * p
-                logg += u * s_p[None, :] + (0.5 * np.log(env.phase_power()) - s_p ** 2)[None, :]
+                sig = env.sigma + (env.sigma_moving - env.sigma) * p
+                m, dsig, gain = np.ones(n), np.zeros(3), 0.5 * np.log(env.phase_power()) - sig ** 2  # m = 1: the constant
             else:
-                m = np.asarray(phase, float)[:, None]
-                logg += u * (env.sigma[None, :] + (env.sigma_moving - env.sigma)[None, :] * m) + env.gamma[None, :] * m
+                m, sig, dsig, gain = np.ascontiguousarray(phase, dtype=float), env.sigma, env.sigma_moving - env.sigma, env.gamma
+            phi = math.exp(-self._dt / env.tau_s)
+            _phase_log_gain(self.rng_env.standard_normal((n, 3)), m, sig, dsig, gain, phi, math.sqrt(1.0 - phi * phi),
+                            self.u_last, logg)
         elif np.any(env.sigma):
             s, self.s_last = gauss_markov(self.rng_env.standard_normal((n, 3)), env.sigma,
                                            np.full(3, env.tau_s), self._dt, self.s_last)
@@ -508,67 +546,60 @@ class SensorVibrationStream:
         tracked = self.motor is not None and any(ln.slope_hz != 0.0 for ln in self.sv.lines)
         u = self.motor.throttle(t_sub) if tracked and self.motor is not None else np.zeros(0)
         for ln, st, rng in zip(self.sv.lines, self.line_state, self.line_rngs, strict=True):
-            w = rng.standard_normal((n_out, 2))  # the envelope's draws, one pair per output sample
-            tau = 1.0 / (math.pi * ln.width_hz)
-            phi = math.exp(-self._dt / tau)
-            q = math.sqrt(1.0 - phi * phi)
+            # the phase's random walk (D = pi width_hz rad/s: a Lorentzian of -3 dB width width_hz),
+            # one step per output sample, spread evenly over its sub-intervals
+            step = math.sqrt(2.0 * math.pi * ln.width_hz * self._dt)
+            walk = np.repeat(rng.standard_normal(n_out) * (step / self.R), self.R)
             if tracked and ln.slope_hz != 0.0:
-                freq = np.maximum(ln.f0_hz + ln.slope_hz * (u - ln.u0), 0.0)
+                freq = np.clip(ln.f0_hz + ln.slope_hz * (u - ln.u0), ln.f_min_hz,
+                               math.inf if ln.f_max_hz is None else ln.f_max_hz)
                 f_prev = np.concatenate([[st.f_last if st.f_last is not None else freq[0]], freq[:-1]])
-                d = np.pi * (f_prev + freq) * dt_sub  # phase advance per sub-interval (trapezoid)
+                d = np.pi * (f_prev + freq) * dt_sub + walk  # phase advance per sub-interval (trapezoid)
                 st.f_last = float(freq[-1])
             else:
-                d = np.full(1, 2.0 * np.pi * ln.f0_hz * dt_sub)
+                d = 2.0 * np.pi * ln.f0_hz * dt_sub + walk
             sd, cd = sincos(d)
-            _line_rows(w, phi, q, st.gm, st.A_last, st.P, d, sd, cd, self.R, ln.amp, out)
+            _line_rows(st.P, d, sd, cd, ln.amp * math.sqrt(2.0), out)
         return out
+
+
+@kernel
+def _phase_log_gain(w, m, sig, dsig, gain, phi, q, u_last, out):  # pragma: no cover - compiled
+    """out[k] += u_k (sig + dsig m_k) + gain m_k per axis, u the unit Gauss–Markov process
+    u_k = q w_k + phi u_(k-1) from the unit normals w (n, 3), after ``u_last`` (3,), updated."""
+    for j in range(3):
+        u = u_last[j]
+        for k in range(w.shape[0]):
+            u = q * w[k, j] + phi * u
+            out[k, j] += u * (sig[j] + dsig[j] * m[k]) + gain[j] * m[k]
+        u_last[j] = u
 
 
 @dataclass
 class _LineState:
-    """A line's carry: envelope (Gauss–Markov pair), its value at the last output instant, the
-    phasor exp(i phi) at the last sub-interval end, the last frequency."""
+    """A line's carry: the phasor exp(i phi) at the last sub-interval end, the last frequency."""
 
-    gm: Array
-    A_last: Array
     P: Array
     f_last: float | None = None
 
 
 @kernel
-def _line_rows(w, phi, q, gm, A_last, P, d, sd, cd, R, amp, out):  # pragma: no cover - compiled
-    """out[k] += amp · the average over sub-interval k of Re{A exp(i phi(t))}, phi linear over it
-    (advance d[k], or d[0] for every k when d has one element): P_start (e^{i d} - 1) / (i d).
-    The envelope A: a Gauss–Markov pair stepped once per output sample from the unit normals w
-    (n_out, 2), linear between output instants; P rotates by e^{i d} (sequential: chunking does
-    not change a bit)."""
-    varying = d.shape[0] > 1
-    k = 0
-    for j in range(w.shape[0]):
-        g0 = q * w[j, 0] + phi * gm[0]
-        g1 = q * w[j, 1] + phi * gm[1]
-        a0, a1 = A_last[0], A_last[1]
-        for m in range(R):
-            frac = (m + 1.0) / R
-            ar = a0 + (g0 - a0) * frac
-            ai = a1 + (g1 - a1) * frac
-            i = k if varying else 0
-            dd, s, c = d[i], sd[i], cd[i]
-            if dd > 1e-4:
-                fr, fi = s / dd, (1.0 - c) / dd  # (e^{i d} - 1) / (i d)
-            else:
-                fr, fi = 1.0 - dd * dd / 6.0, dd / 2.0
-            pr, pi = P[0], P[1]
-            vr = pr * fr - pi * fi  # P (e^{i d} - 1)/(i d)
-            vi = pr * fi + pi * fr
-            v = ar * vr - ai * vi  # Re{A ·}
-            for c3 in range(3):
-                out[k, c3] += amp[c3] * v
-            P[0] = pr * c - pi * s
-            P[1] = pr * s + pi * c
-            k += 1
-        gm[0], gm[1] = g0, g1
-        A_last[0], A_last[1] = g0, g1
+def _line_rows(P, d, sd, cd, amp, out):  # pragma: no cover - compiled
+    """out[k] += amp · the average over sub-interval k of Re{exp(i phi(t))}, phi linear over it
+    (advance d[k]): Re{P_start (e^{i d} - 1) / (i d)}; P rotates by e^{i d} (sequential: chunking
+    does not change a bit)."""
+    for k in range(d.shape[0]):
+        dd, s, c = d[k], sd[k], cd[k]
+        if abs(dd) > 1e-4:
+            fr, fi = s / dd, (1.0 - c) / dd  # (e^{i d} - 1) / (i d)
+        else:
+            fr, fi = 1.0 - dd * dd / 6.0, dd / 2.0
+        pr, pi = P[0], P[1]
+        v = pr * fr - pi * fi  # Re{P (e^{i d} - 1)/(i d)}
+        for c3 in range(3):
+            out[k, c3] += amp[c3] * v
+        P[0] = pr * c - pi * s
+        P[1] = pr * s + pi * c
 
 
 __all__ = ["FEATURES", "MotorSignal", "flight_phase", "platform_rate_rps", "HOVER_SPEED_MPS", "HOVER_CLIMB_MPS",

@@ -168,12 +168,38 @@ class _Windows:
         return tot * self.df / max(len(k), 1)
 
 
+LINE_WINDOW_S = 8.0  #: s, the windows lines are tracked in (the power of two of samples nearest; step a quarter of it)
+MIN_LINE_WINDOWS = 8  #: windows a flight should give; a shorter flight halves the window (down to 2 s)
+
+
+def _line_window(mask: Array, t: Array, fs: float) -> int:
+    """Samples per line-tracking window: LINE_WINDOW_S, halved (to 2 s at least) while the flight's
+    stretches give fewer than MIN_LINE_WINDOWS windows at a step of a quarter window: a line is
+    a chain of peaks in a quarter of the windows, at least 3, so a 13 s flight tracked in 8 s
+    windows (3 windows) had to show a line in all of them, each window one noisy periodogram."""
+    lengths = [r.stop - r.start for r in runs_of(mask, t, MAX_STEP / fs)]
+    seconds = LINE_WINDOW_S
+    while seconds > 2.0:
+        n = segment_length(fs, seconds)
+        step = _line_step(fs, seconds)
+        if sum(max(0, 1 + (m - n) // step) for m in lengths if m >= n) >= MIN_LINE_WINDOWS:
+            break
+        seconds /= 2.0
+    return segment_length(fs, seconds)
+
+
+def _line_step(fs: float, seconds: float) -> int:
+    """Samples between the starts of line windows of ``seconds``: a quarter of the window (2 s for 8 s)."""
+    return max(1, int(round(0.25 * seconds * fs)))
+
+
 def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal | None, fit_min: float,
                   line_db: float) -> tuple[list[tuple[float, float, Array]], _Windows]:
     """Peaks of 8 s windows (step 2 s) of the residual: (frequency Hz, mean throttle, excess power
     per axis (3,) unit²) where the axis-summed spectrum stands ``line_db`` above its running
     median over ±1 Hz; and the windows themselves."""
-    n = segment_length(fs, 8.0)
+    n = _line_window(mask, t, fs)
+    step = _line_step(fs, LINE_WINDOW_S * n / segment_length(fs, LINE_WINDOW_S))
     win = np.hanning(n)
     scale = 2.0 / (fs * float(np.sum(win ** 2)))  # one-sided density
     freqs = np.fft.rfftfreq(n, 1.0 / fs)
@@ -183,7 +209,7 @@ def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal
     peaks: list[tuple[float, float, Array]] = []
     excess, us = [], []
     for run in runs_of(mask, t, MAX_STEP / fs):
-        for a in range(run.start, run.stop - n + 1, max(1, int(round(2.0 * fs)))):
+        for a in range(run.start, run.stop - n + 1, step):
             seg = r[a:a + n] - r[a:a + n].mean(axis=0)
             P = scale * np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2
             floor = _running(P, half, np.median)
@@ -336,7 +362,11 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
         pdf /= max(float(np.sum(pdf)) * df, 1e-300)
         bb = np.maximum(bb - pdf[:, None] * power_obs[None, :], RESIDUAL_FLOOR * P)
         h2 = max(float(transfer2(np.array([f0]))[0]), 1e-12)
-        lines.append(Line(f0, np.sqrt(power_obs / h2), width, slope, u0))
+        # held in the band it was seen in (the throttle of a run moves faster and further than
+        # the windows' means it was fitted on)
+        lo = max(fit_min_hz, float(took.min()) - width)
+        hi = max(lo, min(0.5 * fs_hz, float(took.max()) + width))
+        lines.append(Line(f0, np.sqrt(power_obs / h2), width, slope, u0, lo, hi))
     bb = _running(bb, 2, np.mean)
     h2 = np.maximum(transfer2(f), 1e-12)
     psd = bb / h2[:, None]
@@ -372,10 +402,15 @@ def _band_cumulants(r: Array, rec: Array, sim: Array, sel: Array) -> tuple[Array
     return var_v, 3.0 + 0.5 * (k_r + k_a - k_s) / np.where(var_v > 0, var_v, 1.0) ** 2
 
 
-def _sigma_for(k_meas: float, var_bb: float, var_ln: float, k_z: float) -> float:
-    """The random log-amplitude SD that gives broadband + lines the kurtosis ``k_meas`` (lines are
-    Gaussian-like: their complex Gauss–Markov envelope), with regressors of kurtosis factor k_z."""
-    k_bb = 3.0 + (k_meas - 3.0) * ((var_bb + var_ln) / var_bb) ** 2 if var_bb > 0 else 3.0
+def _sigma_for(k_meas: float, var_bb: float, var_ln: float, ln_sq: float, k_z: float) -> float:
+    """The random log-amplitude SD that gives broadband + lines the kurtosis ``k_meas``, with
+    regressors of kurtosis factor k_z. Fourth cumulants add over independent parts; a line is a
+    sinusoid of steady amplitude (kurtosis 1.5: fourth cumulant -1.5 v² for its variance v), so
+    the lines carry -1.5 ``ln_sq`` (ln_sq = the sum of their variances squared) and the
+    broadband the rest: k4_bb = (k_meas - 3)(var_bb + var_ln)² + 1.5 ln_sq."""
+    if not var_bb > 0:
+        return 0.0
+    k_bb = 3.0 + ((k_meas - 3.0) * (var_bb + var_ln) ** 2 + 1.5 * ln_sq) / var_bb ** 2
     return math.sqrt(max(0.0, math.log(max(k_bb, 1e-9) / (3.0 * k_z)) / 4.0))
 
 
@@ -419,12 +454,14 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
             beta[:, use] = 0.5 * coef[1:1 + int(use.sum())].T  # p ∝ g²
             e = ell - X @ coef
             z_tau = np.array([_acf_time(zc[:, q], fs, 1.0, 60.0) if use[q] else 1.0 for q in range(nq)])
-    # per axis: the kurtosis the broadband part must carry so that broadband + lines show the
-    # measured one (lines are Gaussian-like: their complex Gauss–Markov envelope), then the
-    # random log-amplitude SD that brings 3 E[g⁴]/E[g²]² there
+    # per axis: the kurtosis the broadband part must carry so that broadband + lines (sinusoids
+    # of steady amplitude) show the measured one, then the random log-amplitude SD that brings
+    # 3 E[g⁴]/E[g²]² there
     sel = f >= f_lo
     var_bb = np.trapezoid(bb[sel], f[sel], axis=0) if sel.sum() > 1 else np.zeros(3)
-    var_ln = sum((ln.amp ** 2 * float(transfer2_at(ln.f0_hz)) for ln in lines), np.zeros(3)) if lines else np.zeros(3)
+    v_lines = [ln.amp ** 2 * float(transfer2_at(ln.f0_hz)) for ln in lines]
+    var_ln = sum(v_lines, np.zeros(3))
+    ln_sq = sum((v ** 2 for v in v_lines), np.zeros(3))
     # the vibration's own variance and fourth cumulant, decomposed like its spectrum (step 1)
     rb_k = rb[keep]
     rec_k, sim_k = highpass_runs(rec, m, t, fs, f_lo)[keep], highpass_runs(sim, m, t, fs, f_lo)[keep]
@@ -437,7 +474,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
         for j in range(3):
             gz = np.exp(zc @ beta[j])
             k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
-            sigma[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], k_z)
+            sigma[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j], k_z)
             norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
         return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi)
     # by phase: each phase's own broadband level and spread (the lines keep theirs), the level of
@@ -454,7 +491,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
         gz = np.exp(zc @ beta[j])
         if not told[j]:
             k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
-            sigma[j] = sigma_mv[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], k_z)
+            sigma[j] = sigma_mv[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j], k_z)
             norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
             continue
         bb_all = max(float(var_v[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_v[j]))
@@ -463,7 +500,8 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
             bb_p = max(float(var_p[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_p[j]))
             g = gz[sel]
             k_z = float(np.mean(g ** 4) / np.mean(g ** 2) ** 2)
-            lv.append((_sigma_for(float(kurt_p[j]), var_bb[j] * bb_p / bb_all, var_ln[j], k_z), bb_p, float(np.mean(g ** 2))))
+            lv.append((_sigma_for(float(kurt_p[j]), var_bb[j] * bb_p / bb_all, var_ln[j], ln_sq[j], k_z), bb_p,
+                       float(np.mean(g ** 2))))
         (sigma[j], bb_h, g2_h), (sigma_mv[j], bb_m, g2_m) = lv
         # E_m[g²] / E_h[g²] = bb_m / bb_h with E_p[g²] = mean_p(gz²) exp(2 gamma [p = moving] + 2 sigma_p²)
         gamma[j] = 0.5 * (math.log(bb_m / bb_h) - math.log(g2_m / g2_h)) - sigma_mv[j] ** 2 + sigma[j] ** 2

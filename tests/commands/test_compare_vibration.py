@@ -5,26 +5,28 @@ has the recorded residual's PSD (recorded − simulated without it) within 3 dB 
 2 Hz … Nyquist on every accelerometer axis, a fit on the first half of the flight predicts the
 second half within 3 dB, the gyro's correlation below 5 Hz stays, and in hover the specific
 force along x and y in the vibration band (high-passed at 2 Hz) has the log's RMS and kurtosis
-within 10 % (the mean of 8 seeds). The envelope follows the flight phase (hover or moving, from
-the platform's motion: core.vibration.flight_phase), each phase with its own level and spread.
-Measured (seed 0 unless said):
+within 10 % (the mean of 16 seeds). The envelope follows the flight phase (hover or moving, from
+the platform's motion: core.vibration.flight_phase), each phase with its own level and spread;
+lines are sinusoids of steady amplitude. Measured (seed 0 unless said):
 
 ===========================  ===========  ===========  ===========  ===========
 statistic (sim / rec)         ap36 x       ap36 y       ap344 x      ap344 y
 ===========================  ===========  ===========  ===========  ===========
-residual PSD distance (dB)    0.83         0.63         0.97         0.74
-(z: 1.45 and 1.73 dB)
-second half from first half   1.60         1.14         1.86         1.71
-(z: 2.53 and 2.34 dB)
-hover band RMS, 8 seeds       +1.6 %       +7.6 %       +10.8 %      +7.3 %
-hover band kurtosis, 8 seeds  +1.0 %       +8.8 %       −9.7 %       +2.6 %
+residual PSD distance (dB)    0.83         0.63         0.86         0.71
+(z: 1.45 and 1.70 dB)
+second half from first half   1.60         1.14         1.82         1.88
+(z: 2.53 and 1.97 dB)
+hover band RMS, 16 seeds      +1.8 %       +8.4 %       +13.1 %      +7.5 %
+hover band kurtosis, 16 seeds +1.1 %       +9.4 %       −6.6 %       +1.7 %
+the replay's floor (RMS)      +2.4 %       +5.4 %       +11.1 %      +4.6 %
 ===========================  ===========  ===========  ===========  ===========
 
-(With one envelope for the whole flight, before: RMS −0.4, +9.4, +11.2, +5.2 % and kurtosis
-−4.0, +18.3, −12.3, +8.0 % over 8 seeds.) One hover statistic misses the 10 % (xfail below, with
-the reason). Over the whole band (not asserted) the hover RMS is +11 % (ap36 x) and +25 %
-(ap344 x) because the replayed motion itself already exceeds the log there (ap344 x: 0.146
-against 0.128 m/s² without any vibration).
+(With one envelope for the whole flight, before: RMS −1.1, +9.4, +11.2, +7.9 % and kurtosis
+−2.4, +18.3, −12.3, +12.3 % over 8 seeds.) The replay's floor: the log's own vibration,
+decomposed, added to the replayed motion (an exact vibration model could do no better). One
+hover statistic misses the 10 % (xfail below, with the reason). Over the whole band (not
+asserted) the hover RMS is +11 % (ap36 x) and +25 % (ap344 x) because the replayed motion
+itself already exceeds the log there (ap344 x: 0.146 against 0.128 m/s² without any vibration).
 """
 
 from __future__ import annotations
@@ -93,14 +95,16 @@ def test_gyro_correlation_below_5hz_stays(name: str) -> None:
     assert r["model"]["gyro"]["f_hz"], "the gyro has a vibration model (above 5 Hz)"
 
 
-SEEDS = 8  #: seeds of the hover statistics (the envelope's correlation time is seconds: one seed's
-#: hover kurtosis scatters by 5-8 % (SD over 8 seeds), its RMS by 2-6 %)
+SEEDS = 16  #: seeds of the hover statistics: the envelope's correlation time is seconds, so one
+#: seed's hover kurtosis scatters by 5-8 % (SD over seeds), its RMS by 2-6 %; the mean of 16 to
+#: ~2 % and ~1 % (8 seeds moved ap344 x RMS by 2 points, 11.2 % against 13.1 % over 16)
 
-#: what the fitted model misses in hover (sim / rec - 1, mean over seeds 0-7)
+#: what the fitted model misses in hover (sim / rec - 1, mean over seeds 0-15)
 HOVER_XFAIL = {
     ("copter_real_ap344_crash.bin", "x", "rms"):
-        "band RMS +10.8 %: the replayed motion without vibration already carries 0.041 m/s² RMS in the "
-        "band with a correlation of only 0.13 to the log's, so even the decomposed vibration level adds up to +11 %",
+        "band RMS +13.1 %: the replay alone sets a floor of +11.1 % there (the log's own vibration, decomposed, "
+        "added to the replayed motion: that motion carries 0.041 m/s² RMS in the band with a correlation of only "
+        "0.13 to the log's, the 2-4 Hz tilt g·θ that the smoothed velocity does not cancel)",
 }
 
 
@@ -134,6 +138,41 @@ def test_hover_rms_and_kurtosis_of_the_vibration_band(name: str, ax: str, stat: 
     assert sim == pytest.approx(rec, rel=0.10)
     if stat == "rms":  # without vibration the band is what the replayed motion leaves: far below the log
         assert runs(name)["none"]["hover"][ax]["band_rms_sim"] < 0.8 * rec
+
+
+def replay_floor(name: str, j: int) -> float:
+    """Hover band RMS (sim / rec) that the log's own vibration, decomposed as the fit does
+    (var_v = (var_r + var_rec - var_sim) / 2), gives added to the replayed motion: what an exact
+    vibration model would reach."""
+    from agisim_replay.commands.compare import hover_mask
+    from agisim_replay.core.vibration_fit import highpass_runs
+
+    al = runs(name)["al0"]
+    fs = runs(name)["none"]["recorded_rate_hz"]
+    whole = np.ones(len(al.t_s), bool)
+    rec = highpass_runs(al.acc_rec_raw, whole, al.t_s, fs, 2.0, np.nan)[:, j]
+    sim = highpass_runs(al.acc_truth_raw, whole, al.t_s, fs, 2.0, np.nan)[:, j]
+    m = hover_mask(al) & np.isfinite(rec)
+    v_rec, v_sim, v_res = np.var(rec[m]), np.var(sim[m]), np.var(rec[m] - sim[m])
+    return float(np.sqrt((v_sim + 0.5 * (v_res + v_rec - v_sim)) / v_rec))
+
+
+@pytest.mark.parametrize("name", COPTERS)
+def test_the_hover_rms_is_the_replays_floor_plus_little(name: str) -> None:
+    """Where the hover RMS misses, the replay does: the log's own vibration added to the replayed
+    motion (replay_floor) already exceeds the log by 11 % on ap344 x; the fitted model stays
+    within 4 points of that floor on every axis: the mean of 16 seeds scatters by ~1 % (2 SE: 2
+    points), and the model's broadband level, from Welch spectra (10 % floors, 5-bin smoothing),
+    sits ~2 % in RMS above the time-domain decomposition (4 % in power, measured on ap36 y).
+    Measured: 0.6, 3.0, 2.0, 2.9 points (ap36 x, y, ap344 x, y)."""
+    hs = hover_runs(name)
+    for j, ax in enumerate("xy"):
+        floor = replay_floor(name, j)
+        sim = float(np.mean([h[ax]["band_rms_sim"] for h in hs])) / hs[0][ax]["band_rms_rec"]
+        print(f"\n{name} hover {ax}: band RMS sim/rec {sim:.3f}, the replay's floor {floor:.3f}")
+        assert abs(sim - floor) < 0.04, (ax, sim, floor)
+        if (name, ax, "rms") in HOVER_XFAIL:
+            assert floor > 1.10, "an xfail of the hover RMS must be the replay's"
 
 
 @pytest.mark.parametrize("name", COPTERS)

@@ -120,7 +120,31 @@ def test_a_line_follows_the_throttle() -> None:
         fr = np.fft.rfftfreq(len(seg), 1.0 / FS)
         u = 0.3 + 0.004 * t[a + 500]
         assert abs(fr[np.argmax(spec)] - (20.0 + 40.0 * (u - 0.5))) <= 0.2 + 0.8, (t[a], fr[np.argmax(spec)])
-    assert np.std(x[:, 0]) == pytest.approx(1.0, rel=0.25)  # RMS 1 (the envelope's slow draws: ±25 %)
+    # a steady amplitude: RMS 1 times the output interval's average of a tone, sinc(f / FS), over
+    # the sweep (12 to 28 Hz: 0.994 to 0.968), to the averaging of a sinusoid over 100 s (< 0.5 %)
+    f_t = 20.0 + 40.0 * (0.3 + 0.004 * t - 0.5)
+    assert np.std(x[:, 0]) == pytest.approx(math.sqrt(np.mean(np.sinc(f_t / FS) ** 2)), rel=0.005)
+
+
+def test_a_line_is_a_steady_sinusoid_with_a_lorentzian_width() -> None:
+    """A fixed 20 Hz line of -3 dB width 2 Hz: a sinusoid of steady amplitude (kurtosis 1.5, the
+    arcsine law of a cosine of uniform phase) whose phase walks (diffusion D = pi width): its
+    autocorrelation at whole periods of the line is exp(-pi width tau). 400 s at FS: the ACF
+    estimate's SE ~ sqrt(tau_c / T) = sqrt(0.16 s / 400 s) = 0.02, 4 SE allowed; the sample
+    kurtosis of a steady sinusoid scatters only through the phase walk's finite run (< 0.01)."""
+    from scipy.stats import kurtosis
+
+    sv = SensorVibration(np.array([0.0, 100.0]), np.zeros((2, 3)), (Line(20.0, [1.0, 0.5, 0.2], 2.0),))
+    stream = SensorVibrationStream("accel", sv, FS, lambda f: chain_response(f, None, FS), 1, 3, 0, None)
+    n = int(400 * FS)
+    x = stream.lines(np.arange(1, n + 1) / FS, 1.0 / FS)
+    assert x is not None
+    assert kurtosis(x[:, 0], fisher=False) == pytest.approx(1.5, abs=0.02)
+    y = x[:, 0] - x[:, 0].mean()
+    for tau in (0.1, 0.2, 0.3):  # whole periods of the 20 Hz line
+        k = int(round(tau * FS))
+        r = float(np.mean(y[:-k] * y[k:]) / np.mean(y * y))
+        assert r == pytest.approx(math.exp(-math.pi * 2.0 * tau), abs=0.08), (tau, r)
 
 
 def test_envelope_gives_the_kurtosis_of_a_lognormal_amplitude() -> None:
