@@ -126,6 +126,29 @@ def test_a_line_follows_the_throttle() -> None:
     assert np.std(x[:, 0]) == pytest.approx(math.sqrt(np.mean(np.sinc(f_t / FS) ** 2)), rel=0.005)
 
 
+def test_a_line_stays_in_the_band_it_was_fitted_in() -> None:
+    """The same ramp with the line held in 15 … 25 Hz (f_min_hz, f_max_hz: the band a fit saw it
+    in): where 20 + 40 (u - 0.5) leaves the band the spectrum peaks at its edge (within the 0.2 Hz
+    resolution plus 0.8 Hz of sweep inside the band)."""
+    t_m = np.linspace(0.0, 100.0, 1001)
+    motor = MotorSignal(t_m, np.repeat((0.3 + 0.004 * t_m)[:, None], 4, axis=1), "throttle", "test ramp")
+    sv = SensorVibration(np.array([0.0, 100.0]), np.zeros((2, 3)),
+                         (Line(20.0, [1.0, 0.5, 0.2], 0.3, 40.0, 0.5, 15.0, 25.0),))
+    stream = SensorVibrationStream("accel", sv, FS, lambda f: chain_response(f, None, FS), 1, 0, 0, motor)
+    t = np.arange(1, 20_001) / FS
+    x = stream.lines(t, 1.0 / FS)
+    assert x is not None
+    for a in range(0, 19_000, 2000):
+        seg = x[a:a + 1000, 0]
+        spec = np.abs(np.fft.rfft(seg * np.hanning(len(seg)))) ** 2
+        fr = np.fft.rfftfreq(len(seg), 1.0 / FS)
+        u = 0.3 + 0.004 * t[a + 500]
+        want = min(max(20.0 + 40.0 * (u - 0.5), 15.0), 25.0)
+        assert abs(fr[np.argmax(spec)] - want) <= 0.2 + 0.8, (t[a], fr[np.argmax(spec)], want)
+    with pytest.raises(UsageError, match="bad vibration line"):
+        Line(20.0, [1.0, 1.0, 1.0], 0.3, 40.0, 0.5, 25.0, 15.0)
+
+
 def test_a_line_is_a_steady_sinusoid_with_a_lorentzian_width() -> None:
     """A fixed 20 Hz line of -3 dB width 2 Hz: a sinusoid of steady amplitude (kurtosis 1.5, the
     arcsine law of a cosine of uniform phase) whose phase walks (diffusion D = pi width): its
