@@ -393,8 +393,9 @@ PSD_MIN_HZ = 2.0  #: lower edge of the PSD distances (below it the residual is t
 PSD_SEGMENT_S = 2.5  #: Welch segment of the PSD distances (~0.4 Hz bins; ~100 segments in 4 min of air)
 
 
-def _psd_db(t: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray, fs: float) -> list[float | None]:
-    """mean |10 log10(PSD_a / PSD_b)| per axis over PSD_MIN_HZ .. fs/2 (Welch over the runs of mask)."""
+def _psd_db(t: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray, fs: float,
+            f_lo: float = PSD_MIN_HZ) -> list[float | None]:
+    """mean |10 log10(PSD_a / PSD_b)| per axis over f_lo .. fs/2 (Welch over the runs of mask)."""
     from ..core.vibration_fit import psd_distance_db, segment_length, welch_runs
 
     n = segment_length(fs, PSD_SEGMENT_S)
@@ -402,7 +403,9 @@ def _psd_db(t: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray, fs: f
     _, Pb, nb = welch_runs(b, mask, t, fs, n)
     if na == 0 or nb == 0:
         return [None, None, None]
-    return psd_distance_db(f, Pa, Pb, PSD_MIN_HZ, 0.5 * fs)
+    if not f_lo < 0.5 * fs:
+        return [None, None, None]
+    return psd_distance_db(f, Pa, Pb, f_lo, 0.5 * fs)
 
 
 def statistics(al: Aligned, fs_hz: float | None = None) -> dict[str, Any]:
@@ -485,11 +488,15 @@ def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
 
 def residual_psd(al: Aligned, fs_hz: float) -> dict[str, Any]:
     """PSD distance per sensor and axis in the air between the simulated vibration (simulated with
-    minus without it) and the recorded residual (recorded minus simulated without it)."""
+    minus without it) and the recorded residual (recorded minus simulated without it), over the
+    band each sensor's vibration is fitted in: 2 Hz (accelerometer), 5 Hz (gyro:
+    core.vibration_fit.GYRO_FIT_MIN_HZ, below is the flight's rotation) … Nyquist."""
+    from ..core.vibration_fit import GYRO_FIT_MIN_HZ
+
     out: dict[str, Any] = {}
-    for kind, rec, sim, true in (("gyro", al.gyro_rec_raw, al.gyro_sim_raw, al.gyro_truth_raw),
-                                 ("accel", al.acc_rec_raw, al.acc_sim_raw, al.acc_truth_raw)):
-        out[kind] = dict(zip(AXES, _psd_db(al.t_s, sim - true, rec - true, flight_mask(al), fs_hz), strict=True))
+    for kind, rec, sim, true, f_lo in (("gyro", al.gyro_rec_raw, al.gyro_sim_raw, al.gyro_truth_raw, GYRO_FIT_MIN_HZ),
+                                       ("accel", al.acc_rec_raw, al.acc_sim_raw, al.acc_truth_raw, PSD_MIN_HZ)):
+        out[kind] = dict(zip(AXES, _psd_db(al.t_s, sim - true, rec - true, flight_mask(al), fs_hz, f_lo), strict=True))
     return out
 
 

@@ -42,7 +42,9 @@ Per sensor:
    (``sigma``, ``sigma_moving``): a steady hover is close to Gaussian, manoeuvres are not, and
    one envelope for both carries the manoeuvres' tails into the hover. An axis keeps one envelope
    where either phase is shorter than MIN_PHASE_S or not mostly vibration (MIN_VIBRATION_SHARE).
-6. The gyro from GYRO_FIT_MIN_HZ (5 Hz) up: below, its residual is the flight's own rotation.
+6. The gyro from GYRO_FIT_MIN_HZ (5 Hz) up, and none below: there its residual is the flight's
+   own rotation (an f⁴ roll-off below 5 Hz, as the accelerometer has below 2 Hz, put as much into
+   compare's 5 Hz band as the tail of its low-pass lets through from above).
 
 The first and last 5 s of every stretch in the air are left out: take-off and landing (spool-up,
 ground effect, contact) are transients, not the airframe's vibration; on one shared log the
@@ -330,13 +332,14 @@ def _fit_segment(mask: Array, t: Array, fs: float) -> int:
 
 def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, transfer2: Callable[[Array], Array],
                motor: MotorSignal | None = None, fit_min_hz: float = 2.0, line_db: float = 6.0,
-               edge_s: float = EDGE_S, phase: Array | None = None) -> SensorVibration:
+               edge_s: float = EDGE_S, phase: Array | None = None, below: str = "rolloff") -> SensorVibration:
     """The vibration of one sensor from its recorded ``rec`` and simulated ``sim`` (N, 3) signals
     at ``t_s`` (N,) where ``mask`` (N,) holds, recorded at ``fs_hz``; ``transfer2(f)`` =
     |H_obs(f)|² (see the module docstring). The first and last ``edge_s`` of every stretch of the
     mask are left out (take-off and touchdown: contact transients, not the airframe's vibration).
     ``phase`` (N,): the flight phase there (:func:`.vibration.flight_phase`), for an envelope
-    by phase (step 5 of the module docstring)."""
+    by phase (step 5 of the module docstring). ``below`` ``fit_min_hz``: "rolloff" (the PSD falls
+    as f⁴ from its value there) or "zero" (no vibration in the motion's band: the gyro, step 6)."""
     if not fit_min_hz < 0.5 * fs_hz:
         raise ValueError(f"the recorded IMU at {fs_hz:.3g} Hz has no band above {fit_min_hz:g} Hz to fit "
                          f"(its Nyquist frequency is {0.5 * fs_hz:.3g} Hz)")
@@ -373,7 +376,7 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
     lo = f < fit_min_hz
     if lo.any() and (~lo).any():
         ref = psd[np.argmax(~lo)]
-        psd[lo] = ref[None, :] * (f[lo, None] / fit_min_hz) ** 4
+        psd[lo] = 0.0 if below == "zero" else ref[None, :] * (f[lo, None] / fit_min_hz) ** 4
     env = _envelope(t, rec, sim, m, fs_hz, motor, fit_min_hz, bb, f, lines,
                     lambda fc: float(transfer2(np.array([fc]))[0]), phase)
     return SensorVibration(f, psd, tuple(lines), env)
@@ -529,7 +532,8 @@ def fit_model(t_s: Array, signals: dict[str, tuple[Array, Array]], mask: Array, 
         f_lo = max(fit_min_hz, gyro_fit_min_hz) if name == "gyro" else fit_min_hz
         if name == "gyro" and not f_lo < 0.5 * fs_hz and fit_min_hz < 0.5 * fs_hz:
             continue  # a log this slow shows no gyro vibration above the motion's band
-        parts[name] = fit_sensor(t_s, rec, sim, mask, fs_hz, transfer2[name], motor, f_lo, phase=phase)
+        parts[name] = fit_sensor(t_s, rec, sim, mask, fs_hz, transfer2[name], motor, f_lo, phase=phase,
+                                 below="zero" if name == "gyro" else "rolloff")
     return VibrationModel(parts.get("accel"), parts.get("gyro"), source)
 
 

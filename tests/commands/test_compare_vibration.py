@@ -32,6 +32,7 @@ itself already exceeds the log there (ap344 x: 0.146 against 0.128 m/s² without
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -83,15 +84,36 @@ def test_fitted_vibration_has_the_residuals_spectrum(name: str) -> None:
 
 @pytest.mark.parametrize("name", COPTERS)
 def test_gyro_correlation_below_5hz_stays(name: str) -> None:
-    """The gyro's vibration is fitted above 5 Hz (vibration_fit.GYRO_FIT_MIN_HZ: below, its
-    residual is the flight's own rotation), so below 5 Hz it adds only what leaks through the tail
-    of compare's 2-pole low-pass: as independent noise that lowers the low-passed correlation by
-    var_leak / (2 var_sim); measured 0.0003–0.0013 (fitted from 2 Hz, before: 0.0006–0.0021)."""
+    """The gyro's vibration is fitted above 5 Hz with nothing below (vibration_fit.GYRO_FIT_MIN_HZ:
+    below, its residual is the flight's own rotation), so what it costs the correlation below 5 Hz
+    is only what the tail of compare's own 2-pole 5 Hz low-pass lets through from above: independent
+    noise of that low-passed variance var_n lowers r to r sqrt(var_s / (var_s + var_n)). The drop
+    is that prediction (the cross term of the recorded gyro with independent noise counts only
+    where both have power, 5-7 Hz, ~1 % of the low-passed gyro's variance: 5e-5 allowed, measured
+    <= 2e-5) and below 0.0005 (measured 0.00005-0.00036; fitted from 2 Hz with an f⁴ roll-off
+    below: 0.0007-0.0021)."""
+    from scipy.signal import butter, filtfilt
+
+    from agisim_replay.core.vibration_fit import runs_of
+
     r = runs(name)
-    for ax in "xyz":
+    al, fc = r["al"], r["fit"]["lowpass_hz"]
+    v = al.gyro_sim_raw - al.gyro_truth_raw  # the vibration as compare sees it before its low-pass
+    v_lp = np.zeros_like(v)
+    for run in runs_of(np.ones(len(al.t_s), bool), al.t_s, 2.5 * float(np.median(np.diff(al.t_s)))):
+        n = run.stop - run.start
+        if n >= 16:
+            fs = 1.0 / float(np.median(np.diff(al.t_s[run])))
+            b, a = butter(2, min(fc, 0.4 * fs) / (0.5 * fs))
+            v_lp[run] = filtfilt(b, a, v[run], axis=0, padlen=min(n - 1, 30))
+    for j, ax in enumerate("xyz"):
         before, after = r["none"]["gyro"]["air"][ax]["corr"], r["fit"]["gyro"]["air"][ax]["corr"]
-        print(f"\n{name} gyro {ax}: corr {before:.4f} -> {after:.4f}")
-        assert after > before - 0.002, (ax, before, after)
+        var_n = float(np.var(v_lp[al.air, j]))
+        var_s = float(np.var(al.gyro_sim[al.air, j] - v_lp[al.air, j]))  # the low-passed simulation without it
+        predicted = before * (1.0 - math.sqrt(var_s / (var_s + var_n)))
+        print(f"\n{name} gyro {ax}: corr {before:.5f} -> {after:.5f}, drop {before - after:.5f} (leak predicts {predicted:.5f})")
+        assert before - after == pytest.approx(predicted, abs=5e-5), ax
+        assert before - after < 0.0005, (ax, before, after)
     assert r["model"]["gyro"]["f_hz"], "the gyro has a vibration model (above 5 Hz)"
 
 
@@ -211,13 +233,13 @@ def test_the_fit_holds_on_real_px4_quads_at_their_own_rate(name: str) -> None:
     """The class beyond the two 25 Hz ArduCopter logs: two real PX4 quads whose sensor_combined is
     at 187.5 and 222 Hz (2 Hz … 94 / 111 Hz), one with 13 s of steady flight (the fit must still
     average enough Welch segments), one dropping 1.6 % of its samples (a drop must not end a
-    stretch). Measured: residual PSD distance 1.99–2.08 dB (ascend) and 1.20–1.60 dB (auterion),
-    from 77–79 and 55–60 dB without vibration. Not asserted: the gyro's correlation below 5 Hz
-    (ascend 0.9942→0.9936, 0.9853→0.9833, 0.9951→0.9951, auterion within 0.0001; fitted from
-    2 Hz it fell by up to 0.0053). Not asserted: their hover has the log's band RMS
-    within −2.6 … +11.3 %, but a sub-Gaussian band (kurtosis 2.51–2.58 on three of the four axes:
-    steady motor lines, a sinusoid's is 1.5) that the model's Gaussian-like lines overshoot by
-    +18 … +43 %."""
+    stretch; its lines are tracked in 2.7 s windows). Measured: residual PSD distance 1.94–2.00 dB
+    (ascend) and 1.17–1.61 dB (auterion), from 77–79 and 55–60 dB without vibration. Not asserted:
+    the gyro's correlation below 5 Hz (ascend 0.9942→0.9936, 0.9853→0.9838, 0.9951→0.9950,
+    auterion within 0.0001; fitted from 2 Hz it fell by up to 0.0053); their hover has the log's
+    band RMS within −3.0 … +10.7 %, but a sub-Gaussian band (kurtosis 2.51–2.58 on three of the
+    four axes: steady motor lines, a sinusoid's is 1.5) that the model overshoots by +22 … +35 %
+    (ascend) and +24 % (auterion y)."""
     from agisim_replay.commands.compare import compare_log
 
     path = LOGS / name
