@@ -367,9 +367,9 @@ def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, tr
         h2 = max(float(transfer2(np.array([f0]))[0]), 1e-12)
         # held in the band it was seen in (the throttle of a run moves faster and further than
         # the windows' means it was fitted on)
-        lo = max(fit_min_hz, float(took.min()) - width)
-        hi = max(lo, min(0.5 * fs_hz, float(took.max()) + width))
-        lines.append(Line(f0, np.sqrt(power_obs / h2), width, slope, u0, lo, hi))
+        f_lo = max(fit_min_hz, float(took.min()) - width)
+        f_hi = max(f_lo, min(0.5 * fs_hz, float(took.max()) + width))
+        lines.append(Line(f0, np.sqrt(power_obs / h2), width, slope, u0, f_lo, f_hi))
     bb = _running(bb, 2, np.mean)
     h2 = np.maximum(transfer2(f), 1e-12)
     psd = bb / h2[:, None]
