@@ -130,8 +130,11 @@ def run(args: argparse.Namespace) -> int:
         from ..validation.report import write_allan_report
 
         p = preset(args.imu)
-        lines = {sensor: tuple(float(np.max(np.asarray(getattr(p, FIGURES[fig][col]))))
-                               for fig in ("white", "bias_instability", "random_walk"))
+
+        def line(fig: str, col: int) -> float:
+            return float(np.max(np.asarray(getattr(p, FIGURES[fig][col]))))
+
+        lines = {sensor: (line("white", col), line("bias_instability", col), line("random_walk", col))
                  for sensor, col in (("accel", 0), ("gyro", 1))}
         write_allan_report(args.report, tau=tau, adev_f=ad_f, adev_w=ad_w, table_headers=headers,
                            table_rows=rows, summary=summary,

@@ -14,12 +14,17 @@ import os
 import shutil
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import SinkError
+
+if TYPE_CHECKING:
+    from ..records import ImuChunk
+    from . import ValidationRun
 
 Array = np.ndarray
 
@@ -285,7 +290,7 @@ def _figure(src: str, caption: str) -> str:
 
 
 def write_validation_report(
-    out_dir: str | os.PathLike[str], *, chunks: dict[str, Any], runs: dict[str, Any],
+    out_dir: str | os.PathLike[str], *, chunks: dict[str, ImuChunk], runs: dict[str, ValidationRun],
     table_headers: list[str], table_rows: list[list[str]], summary: dict[str, Any],
     events: dict[str, float], overwrite: bool = False, noise_sd: tuple[Array, Array] | None = None,
 ) -> Path:
@@ -297,6 +302,8 @@ def write_validation_report(
     figs: list[tuple[str, str, Callable[[Path], None]]] = []
     on, off = chunks.get("gimbal_on"), chunks.get("gimbal_off")
     base = on if on is not None else off
+    if base is None:
+        raise ValueError("write_validation_report needs a 'gimbal_on' or 'gimbal_off' chunk")
     if on is not None:
         figs.append(("imu_signals_gimbal_on.png",
                      "Simulated IMU signals against the truth and their residuals, gimbal ON (cf. paper Fig. 7)",
@@ -315,8 +322,8 @@ def write_validation_report(
             ch = chunks.get(key, base)
             sig = filter_sigma_ned(run.solution, ch.imu.lat_rad, ch.imu.lon_rad, ch.t_s)
             figs.append((f"errors_{key}.png", f"Fig. 8 ({letter}) navigation errors with the filter's ±3σ, {lab}",
-                         lambda p, r=run, lb=lab, lt=letter, sg=sig: plot_errors(
-                             p, r.errors, f"({lt}) navigation errors — {lb}", events, sg)))
+                         partial(plot_errors, errors=run.errors, title=f"({letter}) navigation errors — {lab}",
+                                 events=events, sigma=sig)))
     with report_dir(out_dir, overwrite) as tmp:
         for name, _, fn in figs:
             fn(tmp / name)
