@@ -1,4 +1,4 @@
-"""Style and types (DESIGN §8): ruff over the tree, mypy over the typed core and pipeline."""
+"""Style and types (DESIGN §8): ruff over the tree, mypy over the typed core, pipeline and campaign."""
 
 from __future__ import annotations
 
@@ -9,8 +9,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TYPED = ["agisim_replay/core", "agisim_replay/pipeline.py", "agisim_replay/plugins.py",
-         "agisim_replay/records.py", "agisim_replay/cli.py", "agisim_replay/pacing.py", "agisim_replay/instances.py"]
+TYPED = ["agisim_replay/core", "agisim_replay/campaign", "agisim_replay/pipeline.py", "agisim_replay/plugins.py",
+         "agisim_replay/records.py", "agisim_replay/cli.py", "agisim_replay/pacing.py", "agisim_replay/instances.py",
+         "agisim_replay/sensing_config.py", "agisim_replay/tomlfile.py", "agisim_replay/units.py",
+         "agisim_replay/progress.py", "agisim_replay/errors.py"]
 
 
 def test_ruff_is_clean() -> None:
