@@ -4,15 +4,12 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "adapters" / "sources"))
-
-from agisim_replay.cli import main  # noqa: E402
+from agisim_replay.cli import main
 
 
 def _psd_csv(path: Path, level: float = 2e-3) -> Path:

@@ -5,7 +5,6 @@ peer was sent; a peer that never connected leaves no output behind."""
 from __future__ import annotations
 
 import socket
-import sys
 import threading
 from pathlib import Path
 
@@ -13,13 +12,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from agisim_replay.cli import main
 
-from helpers.net import free_port  # noqa: E402
-from peers.ardupilot_sitl import ArduPilotSitlPeer  # noqa: E402
-from peers.px4_sitl import Px4SitlPeer  # noqa: E402
-
-from agisim_replay.cli import main  # noqa: E402
+from helpers.net import free_port
+from peers.ardupilot_sitl import ArduPilotSitlPeer
+from peers.px4_sitl import Px4SitlPeer
 
 
 def cli_in_thread(argv: list[str]) -> tuple[threading.Thread, dict]:
@@ -80,10 +77,10 @@ def test_ardupilot_that_stops_one_line_and_the_outputs_hold_what_it_was_sent(
 def test_a_slower_payload_keeps_what_was_sent_up_to_its_time(tmp_path: Path) -> None:
     # the autopilot's IMU at 400 Hz to the bridge, the payload's at 100 Hz to the CSV: the CSV
     # holds the payload samples up to the time of the last one sent, and no later one
-    from helpers.background import run_in_background
-
     from agisim_replay.errors import SinkError
     from agisim_replay.pipeline import RunConfig
+
+    from helpers.background import run_in_background
 
     port = free_port(socket.SOCK_DGRAM)
     csv = tmp_path / "payload.csv"

@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 import shlex
 import socket
-import sys
 import threading
 from pathlib import Path
 
@@ -16,13 +15,12 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from agisim_replay.cli import main  # noqa: E402
 
 from helpers.net import free_port  # noqa: E402
 from peers.ardupilot_sitl import ArduPilotSitlPeer  # noqa: E402
 from peers.px4_sitl import Px4SitlPeer, px4_sensor_view  # noqa: E402
-
-from agisim_replay.cli import main  # noqa: E402
 
 DURATION_S = 2.0
 LEAD_IN_S = 30.0  # the SITL bridges' default: the recipes do not set it

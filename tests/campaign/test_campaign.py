@@ -33,15 +33,14 @@ import pytest
 pytest.importorskip("distributed")
 pq = pytest.importorskip("pyarrow.parquet")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "adapters" / "sources"))
-from test_dataflash import rocking_log  # noqa: E402
-
 from agisim_replay.campaign import EngineOptions, load_plan, plan_from_dict, run_campaign  # noqa: E402
 from agisim_replay.campaign.journal import JOURNAL, JournalWriter, read_journal  # noqa: E402
 from agisim_replay.campaign.metrics import compute_metrics  # noqa: E402
 from agisim_replay.cli import main, run_config  # noqa: E402
 from agisim_replay.errors import InputError  # noqa: E402
 from agisim_replay.pipeline import make_run_source, simulate  # noqa: E402
+
+from test_dataflash import rocking_log  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 C310 = ROOT / "samples" / "c310_paper.tlog"

@@ -8,7 +8,6 @@ bias the test chooses.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,12 +15,11 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pymavlink")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "adapters" / "sources"))
-from test_dataflash import rocking_log  # noqa: E402
+from agisim_replay.cli import main
+from agisim_replay.commands.compare import compare_log
+from agisim_replay.errors import UsageError
 
-from agisim_replay.cli import main  # noqa: E402
-from agisim_replay.commands.compare import compare_log  # noqa: E402
-from agisim_replay.errors import UsageError  # noqa: E402
+from test_dataflash import rocking_log
 
 GYRO_BIAS = (0.01, -0.02, 0.005)  # rad/s
 ACCEL_BIAS = (0.3, -0.1, 0.2)  # m/s²
@@ -135,16 +133,15 @@ def test_aligned_series_export_reproduces_the_statistics(biased_log: Path, tmp_p
 
 
 # ---------------------------------------------------------------- gaps and short overlaps
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
+from agisim_replay.commands.compare import statistics  # noqa: E402
+from agisim_replay.errors import SourceError  # noqa: E402
+
 from helpers.logedit import (  # noqa: E402
     dataflash_index,
     dataflash_select,
     dataflash_time_us,
     shift_times,
 )
-
-from agisim_replay.commands.compare import statistics  # noqa: E402
-from agisim_replay.errors import SourceError  # noqa: E402
 
 GAP_S = 628.0  # the gap of the real log in issue 13 (2.6 Hz instead of 25 Hz)
 BOOT_S = 100.0  # rocking_log's boot time of its first sample

@@ -8,9 +8,9 @@ import pytest
 
 pytest.importorskip("mcap")
 
-from agisim_replay.cli import main  # noqa: E402
-from agisim_replay.commands.info import describe  # noqa: E402
-from agisim_replay.pipeline import RunConfig, run  # noqa: E402
+from agisim_replay.cli import main
+from agisim_replay.commands.info import describe
+from agisim_replay.pipeline import RunConfig, run
 
 RATE = 200.0
 DURATION = 4.0
@@ -128,13 +128,7 @@ def test_rate_within_segments_ignores_gaps_and_counts_bursts() -> None:
 def test_rates_of_a_replay_with_a_gap_are_the_rates_while_it_ran(tmp_path) -> None:
     """A DataFlash log with a 600 s hole replays as two segments into one MCAP: info's rates
     are the configured ones, in the summary and in a scan of the unfinished file."""
-    import sys
-    from pathlib import Path
-
     pytest.importorskip("pymavlink")
-    tests = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(tests / "adapters" / "sources"))
-    sys.path.insert(0, str(tests))
     from helpers.logedit import dataflash_index, dataflash_time_us, shift_times
     from test_dataflash import rocking_log
 

@@ -3,18 +3,14 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
-
-from helpers.html import image_sources  # noqa: E402
-
 from agisim_replay.cli import main
 from agisim_replay.validation import RMSE_KEYS
+
+from helpers.html import image_sources
 
 SRC = "synthetic:turn?duration=40"
 

@@ -23,17 +23,13 @@
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> `reference`
-
-from reference import ref_earth as E  # noqa: E402
-from reference import ref_gimbal_kinematics as R  # noqa: E402
+from reference import ref_earth as E
+from reference import ref_gimbal_kinematics as R
 
 EPS = np.finfo(float).eps
 LAT, LON, H = math.radians(32.0), math.radians(52.0), 1500.0

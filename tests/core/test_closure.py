@@ -23,16 +23,11 @@ is needed and that the test is sensitive to the definition of the increments.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> `reference`
-
-from reference import ref_earth as E  # noqa: E402
-from reference import strapdown as S  # noqa: E402
+from reference import ref_earth as E
+from reference import strapdown as S
 
 RATE_HZ = 200.0
 DURATION_S = 600.0

@@ -10,8 +10,6 @@ switch); chunk invariance.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,8 +21,7 @@ from agisim_replay.pipeline import simulate
 from agisim_replay.plugins import make_gimbal_profile, make_source
 from agisim_replay.records import GimbalGeometry
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
-from helpers.motions import Rocking  # noqa: E402
+from helpers.motions import Rocking
 
 #: outside synthetic:turn's 1146 m turn circle (3.8 km east of the start): pan sweeps 360°
 TARGET = "32.0,52.04,0"

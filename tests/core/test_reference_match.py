@@ -17,16 +17,11 @@ Tolerances are float64 round-off budgets, not fits (eps = 2.2e-16):
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> `reference`
-
-from reference import ref_earth as E  # noqa: E402
-from reference import ref_gimbal_kinematics as R  # noqa: E402
+from reference import ref_earth as E
+from reference import ref_gimbal_kinematics as R
 
 pipeline = pytest.importorskip("agisim_replay.pipeline")
 synthetic = pytest.importorskip("agisim_replay.adapters.sources.synthetic")

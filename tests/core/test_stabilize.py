@@ -11,8 +11,6 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,8 +19,7 @@ from agisim_replay.errors import UsageError
 from agisim_replay.pipeline import simulate
 from agisim_replay.plugins import make_gimbal_profile
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
-from helpers.motions import Rocking  # noqa: E402
+from helpers.motions import Rocking
 
 DT = 1.0 / 200.0
 #: "realistic" servos: 30 Hz torque lag, 100 rad/s² torque limit, 3 rad/s, viscous and Coulomb

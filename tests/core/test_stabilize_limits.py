@@ -16,8 +16,7 @@ import pytest
 from agisim_replay.pipeline import RunConfig, Simulation, run
 from agisim_replay.records import concat_chunks
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
-from helpers.motions import Rocking  # noqa: E402
+from helpers.motions import Rocking
 
 TURN = "synthetic:turn?duration=6&bank=0"  # a flat 3°/s turn: NED hold turns the pan at -3°/s
 TURN_RATE = math.radians(3.0)

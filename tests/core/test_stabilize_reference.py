@@ -12,8 +12,6 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,9 +22,8 @@ from agisim_replay.core.stabilize import LIMITS
 from agisim_replay.pipeline import RunConfig, Simulation
 from agisim_replay.records import concat_chunks
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers, reference
-from helpers.motions import Rocking  # noqa: E402
-from reference.ref_stabilize import stabilize_loop  # noqa: E402
+from helpers.motions import Rocking
+from reference.ref_stabilize import stabilize_loop
 
 REAL = dict(bandwidth_hz=5.0, damping=0.7, servo_bw_hz=30.0, accel_max_rps2=100.0, rate_max_rps=3.0,
             viscous_per_s=1.0, coulomb_rps2=0.5, angle_min_deg=[-1e9, -120, -60], angle_max_deg=[1e9, 30, 60])

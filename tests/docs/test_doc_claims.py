@@ -15,14 +15,12 @@ from __future__ import annotations
 import logging
 import os
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from helpers.doc_commands import PLACEHOLDERS, SHARED_LOGS  # noqa: E402
+from helpers.doc_commands import PLACEHOLDERS, SHARED_LOGS
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

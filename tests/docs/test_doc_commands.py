@@ -25,14 +25,11 @@ Numbers the docs state are checked in ``test_doc_claims.py``.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from helpers.doc_commands import DocCommand, DocRunner, find_commands  # noqa: E402
+from helpers.doc_commands import DocCommand, DocRunner, find_commands
 
 ROOT = Path(__file__).resolve().parents[2]
 COMMANDS = find_commands(ROOT)

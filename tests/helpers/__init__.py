@@ -1,1 +1,1 @@
-"""Shared test fixtures: extra truth sources and harnesses (importable with tests/ on sys.path)."""
+"""Shared test fixtures: extra truth sources and harnesses (importable: pyproject.toml puts tests/ on pytest's pythonpath)."""

@@ -3,15 +3,10 @@ the folder appears atomically and is not overwritten unless asked."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ -> helpers
-
-from helpers.html import image_sources  # noqa: E402
 
 from agisim_replay.errors import SinkError
 from agisim_replay.validation.report import (
@@ -20,6 +15,8 @@ from agisim_replay.validation.report import (
     report_dir,
     write_allan_report,
 )
+
+from helpers.html import image_sources
 
 
 def check_report(folder: Path) -> list[str]:

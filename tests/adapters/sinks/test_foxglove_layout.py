@@ -5,19 +5,18 @@ from __future__ import annotations
 
 import json
 import re
-import sys
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("foxglove.layouts")
 pytest.importorskip("mcap_ros2.decoder")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
 
-from agisim_replay.adapters.sinks.foxglove_layout import FILES, PANEL_TYPES, layout_text  # noqa: E402
-from helpers.mcap_readers import python_digest  # noqa: E402
+from agisim_replay.adapters.sinks.foxglove_layout import FILES, PANEL_TYPES, layout_text
 
-from agisim_replay.pipeline import RunConfig, run  # noqa: E402
+from agisim_replay.pipeline import RunConfig, run
+
+from helpers.mcap_readers import python_digest
 
 DOCS = Path(__file__).resolve().parents[3] / "docs"
 _PATH = re.compile(r"^(/[A-Za-z0-9_/]+?)\.([A-Za-z0-9_.\[\]]+)$")

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import struct
-import sys
 import threading
 import time
 from pathlib import Path
@@ -16,19 +15,17 @@ import pytest
 
 pytest.importorskip("foxglove")
 ws_client = pytest.importorskip("websockets.sync.client")
-from websockets.exceptions import ConnectionClosed  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
-
-from helpers.net import free_port  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap.records import Schema  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from websockets.exceptions import ConnectionClosed  # noqa: E402
 
 from agisim_replay.cli import main  # noqa: E402
 from agisim_replay.errors import UsageError  # noqa: E402
 from agisim_replay.pipeline import RunConfig, run  # noqa: E402
 from agisim_replay.plugins import make_sink  # noqa: E402
+
+from helpers.net import free_port  # noqa: E402
 
 
 def _connect(port: int, deadline: float):

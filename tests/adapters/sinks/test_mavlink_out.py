@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -14,11 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
-
-from helpers.net import free_port  # noqa: E402
-
-from agisim_replay.errors import SinkError, UsageError  # noqa: E402
+from agisim_replay.errors import SinkError, UsageError
 from agisim_replay.plugins import make_sink
 from agisim_replay.records import (
     GimbalGeometry,
@@ -28,6 +23,8 @@ from agisim_replay.records import (
     RunInfo,
     concat_chunks,
 )
+
+from helpers.net import free_port
 
 pymavlink = pytest.importorskip("pymavlink")
 from pymavlink.dialects.v10 import common as mav1  # noqa: E402

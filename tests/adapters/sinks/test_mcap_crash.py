@@ -19,12 +19,11 @@ from pathlib import Path
 import pytest
 
 mcap_reader = pytest.importorskip("mcap.reader")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
-
-from helpers.mcap_readers import js_digest, node_unavailable  # noqa: E402
 
 from agisim_replay.cli import main  # noqa: E402
 from agisim_replay.pipeline import RunConfig, run  # noqa: E402
+
+from helpers.mcap_readers import js_digest, node_unavailable  # noqa: E402
 
 RATE = 200.0
 SOURCE = "synthetic:turn?duration=600"

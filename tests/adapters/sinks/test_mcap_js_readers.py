@@ -14,18 +14,16 @@ reason, except under CI (CI=true), where .ci/run installs them and a skip would 
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 pytest.importorskip("mcap_ros2.decoder")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
 
-from helpers.mcap_readers import compare, js_digest, node_unavailable, python_digest  # noqa: E402
+from agisim_replay.pipeline import RunConfig, run
 
-from agisim_replay.pipeline import RunConfig, run  # noqa: E402
+from helpers.mcap_readers import compare, js_digest, node_unavailable, python_digest
 
 ENCODINGS = {  # name -> sink options
     "ros2-cdr": {"profile": "ros2"},

@@ -13,11 +13,10 @@ import pytest
 
 pytest.importorskip("rosbags.highlevel")
 pytest.importorskip("mcap_ros2.decoder")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
 
-from helpers.mcap_readers import python_digest, rosbags_digest  # noqa: E402
+from agisim_replay.pipeline import RunConfig, run
 
-from agisim_replay.pipeline import RunConfig, run  # noqa: E402
+from helpers.mcap_readers import python_digest, rosbags_digest
 
 
 @pytest.fixture(scope="module")

@@ -4,31 +4,28 @@ from __future__ import annotations
 
 import json
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from agisim_replay.adapters.sinks.sitl_ardupilot import (  # noqa: E402
+from agisim_replay.adapters.sinks.sitl_ardupilot import (
     ArdupilotJsonBridge,
     dcm_to_quat,
     decode_servo_packet,
 )
-from helpers.background import run_in_background  # noqa: E402
-from helpers.net import free_port  # noqa: E402
-from peers.ardupilot_sitl import ArduPilotSitlPeer, SimJsonReceiver, parse_sensors  # noqa: E402
-from peers.chunks import make_chunk  # noqa: E402
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from agisim_replay.errors import SinkError, UsageError  # noqa: E402
-from agisim_replay.plugins import make_sink  # noqa: E402
-from agisim_replay.records import GimbalGeometry, RunInfo, concat_chunks  # noqa: E402
+from agisim_replay.errors import SinkError, UsageError
+from agisim_replay.plugins import make_sink
+from agisim_replay.records import GimbalGeometry, RunInfo, concat_chunks
+
+from helpers.background import run_in_background
+from helpers.net import free_port
+from peers.ardupilot_sitl import ArduPilotSitlPeer, SimJsonReceiver, parse_sensors
+from peers.chunks import make_chunk
 
 # SIM_JSON stores gyro, accel, velocity and quaternion as float32: relative rounding 6e-8.
 F32 = 2.0**-23
@@ -557,9 +554,9 @@ class SimJsonCheck:
         self.home = home
 
     def max_error_m(self, positions: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> float:
-        from peers.ardupilot_sitl import SitlLocation
-
         from agisim_replay.core.earth import radii
+
+        from peers.ardupilot_sitl import SitlLocation
 
         sim = SitlLocation(self.home)
         loc = np.array([sim.update(0.02 * (k + 1), list(p)) for k, p in enumerate(positions)], dtype=float)

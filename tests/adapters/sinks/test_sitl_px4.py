@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from agisim_replay.adapters.sinks.sitl_px4 import (  # noqa: E402
+from agisim_replay.adapters.sinks.sitl_px4 import (
     ACCEL,
     BARO,
     DIFF_PRESS,
@@ -21,15 +17,16 @@ from agisim_replay.adapters.sinks.sitl_px4 import (  # noqa: E402
     MAG,
     Px4SimulatorBridge,
 )
-from helpers.background import run_in_background  # noqa: E402
-from helpers.net import free_port  # noqa: E402
-from peers.chunks import make_chunk  # noqa: E402
-from peers.px4_sitl import Px4SitlPeer  # noqa: E402
 
-from agisim_replay.core.sensors import dipole_field_ned, isa  # noqa: E402
-from agisim_replay.errors import SinkError, UsageError  # noqa: E402
-from agisim_replay.plugins import make_sink  # noqa: E402
-from agisim_replay.records import GimbalGeometry, RunInfo, concat_chunks  # noqa: E402
+from agisim_replay.core.sensors import dipole_field_ned, isa
+from agisim_replay.errors import SinkError, UsageError
+from agisim_replay.plugins import make_sink
+from agisim_replay.records import GimbalGeometry, RunInfo, concat_chunks
+
+from helpers.background import run_in_background
+from helpers.net import free_port
+from peers.chunks import make_chunk
+from peers.px4_sitl import Px4SitlPeer
 
 F32 = 2.0**-23  # MAVLink floats are float32
 T0_NS = 1_700_000_000_000_000_000
@@ -431,9 +428,9 @@ def test_still_vehicle_sensors_pass_px4s_stale_check(noise: bool) -> None:
     """60 s at rest: PX4's DataValidator (as the peer follows it) never sees the magnetometer's or
     the barometer's value repeat more than 100 times; without noise they repeat at once: STALE,
     which is what a real PX4 printed before the sensors had their models."""
-    from peers.px4_sitl import px4_sensor_view
-
     from agisim_replay.pipeline import RunConfig
+
+    from peers.px4_sitl import px4_sensor_view
 
     port = free_port()
     quiet = {"mag": {"preset": "none"}, "baro": {"preset": "none", "temp": {"white_sd": 0.0, "bias_sd": 0.0}}}
@@ -470,10 +467,10 @@ def test_airspeed_is_along_the_airframe_even_with_the_gimbal_imu() -> None:
     """PX4 turns the differential pressure into airspeed, sqrt(2 dp / rho); fed the gimbal IMU
     (autopilot_imu=gimbal, the sine gimbal moving), it still reads the airframe's forward
     air-relative speed (before, along the IMU x axis: -11 m/s on average)."""
-    from peers.px4_sitl import px4_sensor_view
-
     from agisim_replay.core.sensors import isa as isa_model
     from agisim_replay.pipeline import RunConfig
+
+    from peers.px4_sitl import px4_sensor_view
 
     port = free_port()
     wind = [-4.0, 3.0, 0.0]

@@ -25,7 +25,6 @@ import json
 import logging
 import multiprocessing as mp
 import os
-import sys
 import tempfile
 import traceback
 from dataclasses import dataclass, field
@@ -41,13 +40,8 @@ pytest.importorskip("pyulog")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_csv_truth import _rows as csv_rows  # noqa: E402
-from test_dataflash import rocking_log  # noqa: E402
-from test_tlog import WALL0_US, Tlog, att, basic_log, gpi  # noqa: E402
-from test_ulog import hover_log  # noqa: E402
+from agisim_replay.errors import AgisimError  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
 from helpers.logedit import (  # noqa: E402
     TimeField,
     dataflash_fmt_end,
@@ -57,8 +51,10 @@ from helpers.logedit import (  # noqa: E402
     tlog_time_fields,
     ulog_time_fields,
 )
-
-from agisim_replay.errors import AgisimError  # noqa: E402
+from test_csv_truth import _rows as csv_rows  # noqa: E402
+from test_dataflash import rocking_log  # noqa: E402
+from test_tlog import WALL0_US, Tlog, att, basic_log, gpi  # noqa: E402
+from test_ulog import hover_log  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[3]
 LOGS = ROOT / ".." / "shared" / "logs"

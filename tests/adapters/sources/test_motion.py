@@ -5,21 +5,19 @@ coordinated turns feel no side force, the CSV form is the TOML form, bad files a
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
-sys.path.insert(0, str(ROOT / "tests"))  # `reference`
-
-from reference import ref_earth as E  # noqa: E402
-from reference import strapdown as S  # noqa: E402
 
 from agisim_replay.core.trajectory import state_from_geodetic  # noqa: E402
 from agisim_replay.errors import UsageError  # noqa: E402
 from agisim_replay.plugins import make_source  # noqa: E402
+
+from reference import ref_earth as E  # noqa: E402
+from reference import strapdown as S  # noqa: E402
 
 SURVEY = ROOT / "samples" / "survey.toml"
 ZERO_ARMS = {"l_gPgT_gP": [0.0, 0.0, 0.0], "l_gTgR_gT": [0.0, 0.0, 0.0], "l_gRbI_gR": [0.0, 0.0, 0.0]}

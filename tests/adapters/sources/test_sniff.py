@@ -9,7 +9,6 @@ pyulog, DFReader) decide which format a file really is.
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +16,15 @@ import pytest
 
 pytest.importorskip("pymavlink")
 pytest.importorskip("pyulog")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from agisim_replay.adapters.sources.sniff import sniff_bytes, sniff_file  # noqa: E402
-from test_dataflash import rocking_log  # noqa: E402
-from test_tlog import basic_log  # noqa: E402
-from test_ulog import hover_log  # noqa: E402
+from agisim_replay.adapters.sources.sniff import sniff_bytes, sniff_file
 
-from agisim_replay.cli import main  # noqa: E402
-from agisim_replay.errors import InputError, UsageError  # noqa: E402
-from agisim_replay.plugins import make_source  # noqa: E402
+from agisim_replay.cli import main
+from agisim_replay.errors import InputError, UsageError
+from agisim_replay.plugins import make_source
+
+from test_dataflash import rocking_log
+from test_tlog import basic_log
+from test_ulog import hover_log
 
 LOGS = Path(__file__).resolve().parents[3] / ".." / "shared" / "logs"
 SUFFIX = {"ulog": ".ulg", "dataflash": ".bin", "tlog": ".tlog"}

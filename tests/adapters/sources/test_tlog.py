@@ -8,21 +8,20 @@ from __future__ import annotations
 import logging
 import math
 import struct
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("pymavlink")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests/ -> helpers
-from agisim_replay.adapters.sources.tlog import TlogSource  # noqa: E402
-from helpers.logedit import tlog_records  # noqa: E402
-from pymavlink.dialects.v10 import ardupilotmega as mav1  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
+from agisim_replay.adapters.sources.tlog import TlogSource
+from pymavlink.dialects.v10 import ardupilotmega as mav1
+from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from agisim_replay.core.rotation import dcm_to_euler, euler_to_dcm  # noqa: E402
-from agisim_replay.errors import AgisimError, InputError, SourceError, UsageError  # noqa: E402
+from agisim_replay.core.rotation import dcm_to_euler, euler_to_dcm
+from agisim_replay.errors import AgisimError, InputError, SourceError, UsageError
+
+from helpers.logedit import tlog_records
 
 WALL0_US = 1_700_000_000_000_000  # reception clock at boot (µs, Unix)
 LAT0, LON0 = -35.3632621, 149.1652374
