@@ -108,6 +108,11 @@ def run_campaign(plan: Plan, out: str | os.PathLike[str], engine: EngineOptions,
 
             complete = run_specs(client, todo, out_dir=str(folder), on_row=record, progress=progress,
                                  retries=None if engine.scheduler else engine.retries)
+        # the tables hold what the journal holds: a Ctrl-C between the journal's line and
+        # ``finished`` (a fast run finishing as the signal lands) must not leave a run out
+        todo_keys = {r.key for r in todo}
+        finished.update({k: r for k, r in read_journal(folder).items()
+                         if k in todo_keys and k not in finished and journal.get(k) != r})  # recorded in this session
     rows = [finished.get(r.key) or done[r.key] for r in plan.runs if r.key in finished or r.key in done]
     write_results(folder, plan, rows)
     return CampaignResult(rows, len(finished), len(plan.runs) - len(todo), len(plan.runs), not complete)

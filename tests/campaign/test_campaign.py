@@ -107,8 +107,13 @@ def _kill_when_processing(client: Any, want: Any, not_pid: int | None = None, ti
             keys = [str(k) for k in keys if want(str(k))]
             if keys and addr in pids and pids[addr] != not_pid:
                 time.sleep(0.3)  # inside the run, not before it
+                # the tasks it holds now (one may have ended in the 0.3 s: on a fast machine a run
+                # takes well under a second), read just before the kill
+                now = [str(k) for k in client.processing().get(addr, ()) if want(str(k))]
+                if not now:
+                    continue
                 os.kill(pids[addr], signal.SIGKILL)
-                return pids[addr], keys
+                return pids[addr], now
         time.sleep(0.05)
     raise AssertionError("no worker ever ran the task")
 
@@ -236,7 +241,7 @@ metrics = ["stats", "allan", "compare", "validate"]
 def test_killed_worker_is_retried(cluster: Any, tmp_path: Path) -> None:
     lc, client = cluster
     _settle(client)
-    plan = plan_from_dict({"base": {"imu_rate_hz": 400.0}, "matrix": {"source": ["synthetic:turn?duration=900"],
+    plan = plan_from_dict({"base": {"imu_rate_hz": 400.0}, "matrix": {"source": ["synthetic:turn?duration=1800"],
                                                                       "seed": [0, 1, 2, 3, 4, 5]},
                            "run": {"metrics": []}})
     th, out = _in_thread(lambda: run_campaign(plan, tmp_path / "c", _engine(cluster), quiet=True))
