@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -174,25 +175,19 @@ LINE_WINDOW_S = 8.0  #: s, the windows lines are tracked in (the power of two of
 MIN_LINE_WINDOWS = 8  #: windows a flight should give; a shorter flight halves the window (down to 2 s)
 
 
-def _line_window(mask: Array, t: Array, fs: float) -> int:
-    """Samples per line-tracking window: LINE_WINDOW_S, halved (to 2 s at least) while the flight's
-    stretches give fewer than MIN_LINE_WINDOWS windows at a step of a quarter window: a line is
-    a chain of peaks in a quarter of the windows, at least 3, so a 13 s flight tracked in 8 s
-    windows (3 windows) had to show a line in all of them, each window one noisy periodogram."""
+def _line_window(mask: Array, t: Array, fs: float) -> tuple[int, int]:
+    """(samples per line-tracking window, samples between window starts): LINE_WINDOW_S with a
+    step of a quarter of it (2 s for 8 s), halved (to 2 s at least) while the flight's stretches
+    give fewer than MIN_LINE_WINDOWS windows: a line is a chain of peaks in a quarter of the
+    windows, at least 3, so a 13 s flight tracked in 8 s windows (3 windows) had to show a line in
+    all of them, each window one noisy periodogram."""
     lengths = [r.stop - r.start for r in runs_of(mask, t, MAX_STEP / fs)]
     seconds = LINE_WINDOW_S
-    while seconds > 2.0:
-        n = segment_length(fs, seconds)
-        step = _line_step(fs, seconds)
-        if sum(max(0, 1 + (m - n) // step) for m in lengths if m >= n) >= MIN_LINE_WINDOWS:
-            break
+    while True:
+        n, step = segment_length(fs, seconds), max(1, int(round(0.25 * seconds * fs)))
+        if seconds <= 2.0 or sum(1 + (m - n) // step for m in lengths if m >= n) >= MIN_LINE_WINDOWS:
+            return n, step
         seconds /= 2.0
-    return segment_length(fs, seconds)
-
-
-def _line_step(fs: float, seconds: float) -> int:
-    """Samples between the starts of line windows of ``seconds``: a quarter of the window (2 s for 8 s)."""
-    return max(1, int(round(0.25 * seconds * fs)))
 
 
 def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal | None, fit_min: float,
@@ -200,8 +195,7 @@ def _window_peaks(t: Array, r: Array, mask: Array, fs: float, motor: MotorSignal
     """Peaks of 8 s windows (step 2 s) of the residual: (frequency Hz, mean throttle, excess power
     per axis (3,) unit²) where the axis-summed spectrum stands ``line_db`` above its running
     median over ±1 Hz; and the windows themselves."""
-    n = _line_window(mask, t, fs)
-    step = _line_step(fs, LINE_WINDOW_S * n / segment_length(fs, LINE_WINDOW_S))
+    n, step = _line_window(mask, t, fs)
     win = np.hanning(n)
     scale = 2.0 / (fs * float(np.sum(win ** 2)))  # one-sided density
     freqs = np.fft.rfftfreq(n, 1.0 / fs)
@@ -332,7 +326,8 @@ def _fit_segment(mask: Array, t: Array, fs: float) -> int:
 
 def fit_sensor(t_s: Array, rec: Array, sim: Array, mask: Array, fs_hz: float, transfer2: Callable[[Array], Array],
                motor: MotorSignal | None = None, fit_min_hz: float = 2.0, line_db: float = 6.0,
-               edge_s: float = EDGE_S, phase: Array | None = None, below: str = "rolloff") -> SensorVibration:
+               edge_s: float = EDGE_S, phase: Array | None = None,
+               below: Literal["rolloff", "zero"] = "rolloff") -> SensorVibration:
     """The vibration of one sensor from its recorded ``rec`` and simulated ``sim`` (N, 3) signals
     at ``t_s`` (N,) where ``mask`` (N,) holds, recorded at ``fs_hz``; ``transfer2(f)`` =
     |H_obs(f)|² (see the module docstring). The first and last ``edge_s`` of every stretch of the
@@ -417,6 +412,18 @@ def _sigma_for(k_meas: float, var_bb: float, var_ln: float, ln_sq: float, k_z: f
     return math.sqrt(max(0.0, math.log(max(k_bb, 1e-9) / (3.0 * k_z)) / 4.0))
 
 
+def _k_z(g: Array) -> float:
+    """The kurtosis factor E[g⁴] / E[g²]² of the regressors' amplitude g over the samples given."""
+    return float(np.mean(g ** 4) / np.mean(g ** 2) ** 2)
+
+
+def _one_envelope(gz: Array, k_meas: float, var_bb: float, var_ln: float, ln_sq: float) -> tuple[float, float]:
+    """(sigma, norm) of an axis with one envelope for the whole flight: the spread that gives the
+    measured kurtosis, and E[g²] = mean(gz²) exp(2 sigma²)."""
+    sigma = _sigma_for(k_meas, var_bb, var_ln, ln_sq, _k_z(gz))
+    return sigma, float(np.mean(gz ** 2)) * math.exp(2.0 * sigma ** 2)
+
+
 def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: MotorSignal | None, f_lo: float,
               bb: Array, f: Array, lines: list[Line], transfer2_at: Callable[[float], float],
               phase: Array | None = None) -> Envelope:
@@ -475,10 +482,7 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     tau = float(np.median([_acf_time(e[:, j], fs, 1.0, 60.0) for j in range(3)]))
     if ph is None:
         for j in range(3):
-            gz = np.exp(zc @ beta[j])
-            k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
-            sigma[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j], k_z)
-            norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
+            sigma[j], norm[j] = _one_envelope(np.exp(zc @ beta[j]), float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j])
         return Envelope(beta, z0, sigma, tau, norm, z_sd, z_tau, z_lo, z_hi)
     # by phase: each phase's own broadband level and spread (the lines keep theirs), the level of
     # the moving flight against the hover's as gamma; the broadband variance of a phase is the
@@ -488,22 +492,20 @@ def _envelope(t: Array, rec: Array, sim: Array, m: Array, fs: float, motor: Moto
     # an axis whose recorded band is not mostly vibration in either phase keeps one envelope for
     # both: there the decomposition is a difference of far larger powers, its kurtosis noise
     # (on a shared log the vertical axis in manoeuvres: 7 % of the recorded band, kurtosis "-19")
-    told = [bool(min(var_h[j] / max(_cumulants(rec_k[hov])[0][j], 1e-300),
-                     var_m[j] / max(_cumulants(rec_k[mov])[0][j], 1e-300)) >= MIN_VIBRATION_SHARE) for j in range(3)]
+    share = np.minimum(var_h / np.maximum(_cumulants(rec_k[hov])[0], 1e-300),
+                       var_m / np.maximum(_cumulants(rec_k[mov])[0], 1e-300))
     for j in range(3):
         gz = np.exp(zc @ beta[j])
-        if not told[j]:
-            k_z = float(np.mean(gz ** 4) / np.mean(gz ** 2) ** 2)
-            sigma[j] = sigma_mv[j] = _sigma_for(float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j], k_z)
-            norm[j] = float(np.mean(gz ** 2)) * math.exp(2.0 * sigma[j] ** 2)
+        if not share[j] >= MIN_VIBRATION_SHARE:
+            sigma[j], norm[j] = _one_envelope(gz, float(kurt_v[j]), var_bb[j], var_ln[j], ln_sq[j])
+            sigma_mv[j] = sigma[j]
             continue
         bb_all = max(float(var_v[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_v[j]))
         lv = []
         for sel, var_p, kurt_p in ((hov, var_h, kurt_h), (mov, var_m, kurt_m)):
             bb_p = max(float(var_p[j]) - var_ln[j], RESIDUAL_FLOOR * float(var_p[j]))
             g = gz[sel]
-            k_z = float(np.mean(g ** 4) / np.mean(g ** 2) ** 2)
-            lv.append((_sigma_for(float(kurt_p[j]), var_bb[j] * bb_p / bb_all, var_ln[j], ln_sq[j], k_z), bb_p,
+            lv.append((_sigma_for(float(kurt_p[j]), var_bb[j] * bb_p / bb_all, var_ln[j], ln_sq[j], _k_z(g)), bb_p,
                        float(np.mean(g ** 2))))
         (sigma[j], bb_h, g2_h), (sigma_mv[j], bb_m, g2_m) = lv
         # E_m[g²] / E_h[g²] = bb_m / bb_h with E_p[g²] = mean_p(gz²) exp(2 gamma [p = moving] + 2 sigma_p²)
