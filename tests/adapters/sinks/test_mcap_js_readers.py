@@ -116,3 +116,31 @@ def test_the_old_schema_spelling_is_rejected_by_foxglove(tmp_path):
     js = js_digest([path])[str(path)]
     assert js["topics"]["/j"]["errors"] == 1
     assert "Expected 1 top level type definition for 'std_msgs/Header'" in js["topics"]["/j"]["first_error"]
+
+
+SHARED_COPTER = Path(__file__).resolve().parents[3] / ".." / "shared" / "logs" / "copter_real_ap36dev_hover.bin"
+
+
+def test_a_vibrating_replay_of_a_real_log_decodes_like_python(tmp_path):
+    """A real quad's log replayed with the vibration fitted to it and the ICM-42688-P front end
+    (issue 19): Foxglove's readers decode every message of the file to the Python readers'
+    numbers, bit for bit, and the IMU topic carries the vibration (its specific force differs in
+    every component from the same replay without it, on the same seed)."""
+    _require_node()
+    if not SHARED_COPTER.is_file():
+        pytest.skip(f"shared log not found at {SHARED_COPTER}")
+    paths = {}
+    for tag, extra in (("vib", {"vibration": "fit", "front_end": "icm-42688-p"}), ("plain", {})):
+        paths[tag] = tmp_path / f"{tag}.mcap"
+        run(RunConfig(source=str(SHARED_COPTER), outputs=[str(paths[tag])], imu_rate_hz=200.0, seed=5,
+                      sink_options={"mcap": {"profile": "ros2"}}, quiet=True, **extra))
+    js = js_digest(list(paths.values()))
+    py = {tag: python_digest(p) for tag, p in paths.items()}
+    for tag, p in paths.items():
+        assert compare(js[str(p)], py[tag]) == [], tag
+        assert all(t["errors"] == 0 for t in js[str(p)]["topics"].values())
+    vib, plain = (py[t]["topics"]["/imu/data"]["fields"] for t in ("vib", "plain"))
+    for axis in "xyz":
+        key = f"linear_acceleration.{axis}"
+        assert vib[key]["n"] == plain[key]["n"] > 40_000  # 240 s at 200 Hz
+        assert vib[key]["bits"] != plain[key]["bits"], axis
