@@ -144,6 +144,9 @@ def build_parser(teach: bool = True) -> argparse.ArgumentParser:
     g.add_argument("--max-gap", type=float, dest="max_gap_s", metavar="S", help="longest gap inside a segment (default 1 s)")
     g.add_argument("--strict", action="store_true", default=None, help="a gap or time jump is an error instead of a split")
     g.add_argument("--smoothing", type=float, metavar="HZ", help="low-pass of logged velocity (Hz)")
+    g.add_argument("--thrust-axis", dest="thrust_axis", choices=["auto", "on", "off"],
+                   help="log replay: above the velocity's low-pass a multirotor's acceleration follows its thrust "
+                        "axis (auto: when the log's vehicle type is a multirotor; the default)")
     g.add_argument("--origin", metavar="LAT,LON,ALT",
                    help="geodetic origin (deg, deg, m AMSL) of a log whose position is local only (no GPS)")
     g.add_argument("--jsbsim-root", metavar="DIR", help="JSBSim root with user aircraft/scripts")
@@ -211,7 +214,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         if v is not None:
             data[name] = v
     src = dict(data.get("source_options", {}))
-    for name in ("truth", "max_gap_s", "strict", "smoothing", "jsbsim_root", "origin"):
+    for name in ("truth", "max_gap_s", "strict", "smoothing", "jsbsim_root", "origin", "thrust_axis"):
         v = getattr(args, name)
         if v is not None:
             src[name] = v

@@ -48,10 +48,10 @@ Array = np.ndarray
 log = logging.getLogger("agisim_replay")
 
 #: Option keys the pipeline passes to every source; log sources read truth, max_gap_s,
-#: strict, smoothing, origin and imu_range_mps2.
+#: strict, smoothing, origin, imu_range_mps2 and thrust_axis.
 COMMON_KEYS = frozenset(
     {"truth", "max_gap_s", "strict", "smoothing", "imu_rate_hz", "jsbsim_root", "gimbal", "origin",
-     "imu_range_mps2"}
+     "imu_range_mps2", "thrust_axis"}
 )
 
 #: GPS epoch (1980-01-06) in Unix seconds.
@@ -96,6 +96,9 @@ class LogOptions:
     origin: tuple[float, float, float] | None = None
     #: accelerometer range (m/s²) of the IMU the run simulates (plausibility gate), inf = none
     imu_range_mps2: float = math.inf
+    #: "auto" (a multirotor's log: on), "on" or "off": above the velocity's low-pass the
+    #: acceleration follows the thrust axis (core.resample, ``thrust_axis``)
+    thrust_axis: str = "auto"
 
 
 def _as_bool(name: str, value: Any) -> bool:
@@ -147,8 +150,16 @@ def parse_options(options: dict[str, Any] | None, own: dict[str, Any]) -> LogOpt
     assert max_gap is not None
     rng = opts.get("imu_range_mps2")
     imu_range = math.inf if rng is None else float(rng)
+    thrust = opts.get("thrust_axis", "auto")
+    thrust = "auto" if thrust is None else ("on" if thrust is True else "off" if thrust is False else str(thrust).lower())
+    if thrust not in THRUST_AXIS_CHOICES:
+        raise UsageError(f"source option thrust_axis must be auto, on or off, got {opts.get('thrust_axis')!r}")
     return LogOptions(truth, max_gap, strict, smoothing, extra, parse_origin(opts.get("origin")),
-                      imu_range if imu_range > 0 else math.inf)
+                      imu_range if imu_range > 0 else math.inf, thrust)
+
+
+#: values of the source option ``thrust_axis``
+THRUST_AXIS_CHOICES = ("auto", "on", "off")
 
 
 def parse_origin(value: Any) -> tuple[float, float, float] | None:
@@ -261,6 +272,63 @@ class NavLog:
     resets: list[Reset] = field(default_factory=list)
     #: every event removed from the streams, recorded or detected (:func:`repair` fills it)
     events: list[NavEvent] = field(default_factory=list)
+    #: what flew, from the log's own vehicle type (:data:`AIRFRAMES`), and the record that says so
+    airframe: str = "unknown"
+    airframe_how: str = ""
+
+
+#: airframe classes a log source names (NavLog.airframe); a "multirotor" pushes along its body z
+#: axis only (fixed rotors, no cyclic or thrust vectoring): core.resample's ``thrust_axis`` model
+AIRFRAMES = ("multirotor", "helicopter", "fixed-wing", "vtol", "ground", "other", "unknown")
+#: MAVLink MAV_TYPE (HEARTBEAT.type, PX4's MAV_TYPE parameter) -> airframe (common.xml)
+MAV_TYPE_AIRFRAME = {2: "multirotor", 13: "multirotor", 14: "multirotor", 15: "multirotor", 29: "multirotor",
+                     35: "multirotor", 43: "multirotor", 3: "helicopter", 4: "helicopter", 1: "fixed-wing",
+                     16: "other", 7: "other", 8: "other", 9: "other", 17: "other", 28: "other",
+                     **{k: "vtol" for k in (19, 20, 21, 22, 23, 24, 25, 47)},
+                     10: "ground", 11: "ground", 12: "ground", 46: "ground"}
+#: ArduCopter FRAME_CLASS (AP_Motors motor_frame_class) -> airframe: quad, hexa, octa, octaquad, Y6,
+#: tri, dodecahexa, heli-quad (four fixed-axis variable-pitch rotors), deca are multirotors; heli,
+#: heli-dual, single and coax (thrust-vectoring vanes) and tailsitter are not
+AP_FRAME_CLASS_AIRFRAME = {1: "multirotor", 2: "multirotor", 3: "multirotor", 4: "multirotor", 5: "multirotor",
+                           7: "multirotor", 12: "multirotor", 13: "multirotor", 14: "multirotor",
+                           6: "helicopter", 11: "helicopter", 8: "helicopter", 9: "helicopter", 10: "vtol"}
+
+
+#: the first word of ArduCopter's "Frame: ..." message -> FRAME_CLASS (before 3.5 there is no
+#: FRAME_CLASS parameter; newer messages read e.g. "Frame: QUAD/X")
+AP_FRAME_WORD_CLASS = {"QUAD": 1, "HEXA": 2, "OCTA": 3, "OCTA_QUAD": 4, "OCTAQUAD": 4, "Y6": 5, "HELI": 6, "TRI": 7,
+                       "SINGLE": 8, "COAX": 9, "TAILSITTER": 10, "HELI_DUAL": 11, "DODECA_HEXA": 12,
+                       "DODECAHEXA": 12, "HELI_QUAD": 13, "DECA": 14}
+
+
+def mav_type_airframe(mav_type: int | None) -> str:
+    """The airframe class of a MAVLink MAV_TYPE (None or unlisted: "unknown")."""
+    return "unknown" if mav_type is None else MAV_TYPE_AIRFRAME.get(int(mav_type), "unknown")
+
+
+def ardupilot_airframe(messages: list[str], params: dict[str, float]) -> tuple[str, str]:
+    """(airframe, the record that says so) of an ArduPilot DataFlash log from its text messages
+    (the firmware line, "Frame: ...") and parameters (FRAME_CLASS, Q_ENABLE)."""
+    firmware = next((m for m in messages if any(w in m for w in ("Copter", "Plane", "Rover", "Sub", "Tracker",
+                                                                 "Blimp", "APMrover"))), "")
+    if "Copter" in firmware:
+        if params.get("FRAME_CLASS") is not None:
+            cls = int(params["FRAME_CLASS"])
+            return AP_FRAME_CLASS_AIRFRAME.get(cls, "unknown"), f"FRAME_CLASS {cls}"
+        frame = next((m[7:].strip() for m in messages if m.startswith("Frame: ")), "")
+        word = frame.replace("/", " ").split()[0].upper() if frame.strip() else ""
+        if word in AP_FRAME_WORD_CLASS:
+            return AP_FRAME_CLASS_AIRFRAME.get(AP_FRAME_WORD_CLASS[word], "unknown"), f"Frame: {frame}"
+        return "unknown", firmware.split(" (")[0]
+    if "Plane" in firmware:
+        if float(params.get("Q_ENABLE", 0.0) or 0.0) > 0:
+            return "vtol", "Q_ENABLE 1"
+        return "fixed-wing", firmware.split(" (")[0]
+    if any(w in firmware for w in ("Rover", "APMrover", "Sub")):
+        return "ground", firmware.split(" (")[0]
+    if firmware:
+        return "other", firmware.split(" (")[0]
+    return "unknown", ""
 
 
 @dataclass
@@ -728,14 +796,37 @@ def align(nav: NavLog, opts: LogOptions) -> list[Piece]:
     return pieces
 
 
-def fit_piece(piece: Piece, opts: LogOptions) -> Trajectory:
-    """Resample one clean piece with the core resampler (acceleration from the velocity)."""
+def fit_piece(piece: Piece, opts: LogOptions, thrust_axis: bool = False) -> Trajectory:
+    """Resample one clean piece with the core resampler (acceleration from the velocity; with
+    ``thrust_axis`` above its low-pass from the thrust axis)."""
     from agisim_replay.core.resample import fit_trajectory
 
     return fit_trajectory(
         piece.t_s, piece.llh[:, 0], piece.llh[:, 1], piece.llh[:, 2], piece.v_n, piece.C_bc_n,
         gimbal_rad=piece.gimbal_rad, smoothing_hz=velocity_corner_hz(piece.t_s, opts.smoothing_hz),
+        thrust_axis=thrust_axis,
     )
+
+
+def uses_thrust_axis(nav: NavLog, opts: LogOptions) -> bool:
+    """Whether the replay takes a multirotor's acceleration above the velocity's low-pass from its
+    thrust axis: option ``thrust_axis`` on, or auto and the log's vehicle is a multirotor; never
+    without smoothing (exact interpolation of every sample)."""
+    if opts.smoothing_hz is None:
+        return False
+    return opts.thrust_axis == "on" or (opts.thrust_axis == "auto" and nav.airframe == "multirotor")
+
+
+def thrust_axis_note(nav: NavLog, opts: LogOptions) -> str:
+    """The notes line that says where the replayed acceleration's high band comes from."""
+    who = f"{nav.airframe}" + (f" ({nav.airframe_how})" if nav.airframe_how else "")
+    if uses_thrust_axis(nav, opts):
+        why = "thrust_axis=on" if opts.thrust_axis == "on" else who
+        return f"acceleration: above the velocity's low-pass from the thrust axis (body z; {why})"
+    if opts.smoothing_hz is None:
+        return "acceleration: the velocity's spline (smoothing off)"
+    why = "thrust_axis=off" if opts.thrust_axis == "off" else f"vehicle: {who}"
+    return f"acceleration: the low-passed velocity's derivative ({why})"
 
 
 def velocity_corner_hz(t_s: Array, smoothing_hz: float | None) -> float | None:
@@ -836,11 +927,12 @@ def build_segments(nav: NavLog, opts: LogOptions, status: list[Implausible] | No
     the stretches whose truth is implausible (:func:`physical_check`, and ``status``: where the
     log's own estimator says its solution is bad)."""
     pieces = align(nav, opts)
+    thrust = uses_thrust_axis(nav, opts)
     for k, p in enumerate(pieces):
         label = f"{nav.name} [{p.t_s[0]:.3f}, {p.t_s[-1]:.3f}] s"
         if len(pieces) > 1:
             label += f" (segment {k + 1}/{len(pieces)})"
-        traj = fit_piece(p, opts)
+        traj = fit_piece(p, opts, thrust)
         found = physical_check(traj, p.t_s, opts.imu_range_mps2)
         for st in status or []:
             a, b = max(st.t0_s, float(p.t_s[0])), min(st.t1_s, float(p.t_s[-1]))
@@ -873,7 +965,8 @@ class LogSource(TruthSource):
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
-                "truth": self.opts.truth, "notes": list(self.nav.notes),
+                "truth": self.opts.truth, "airframe": self.nav.airframe,
+                "notes": [*self.nav.notes, thrust_axis_note(self.nav, self.opts)],
                 "nav_events": [e.record() for e in self.nav.events]}
 
     # -- resets

@@ -270,6 +270,7 @@ class DataflashSource(lc.LogSource):
         self.t0_ns = self._epoch()
         try:
             self.nav = self._nav()
+            self.nav.airframe, self.nav.airframe_how = lc.ardupilot_airframe(self._messages(), self.params)
             self.repair_nav()
         except Exception:
             self.df.close()
@@ -383,6 +384,11 @@ class DataflashSource(lc.LogSource):
             pos = self._position(ekf_name, ekf, notes)
         gim = self._gimbal(att)
         return lc.NavLog(self.name, self.t0_ns, pos, vel, att, gim, notes)
+
+    def _messages(self) -> list[str]:
+        """The log's text messages (MSG), in order."""
+        msg = self.df.table("MSG", ["Message"]) if self.df.has("MSG") else {}
+        return [m.split(b"\0", 1)[0].decode("ascii", "replace") for m in msg.get("Message", [])]
 
     def status_stretches(self) -> list[lc.Implausible]:
         """``XKF4``/``NKF4`` solution status ``SS`` and fault status ``FS`` of the EKF that gives
@@ -521,13 +527,7 @@ class DataflashSource(lc.LogSource):
         rc = self.df.table("RCOU") if self.df.has("RCOU") else {}
         if not rc:
             return None
-        frame = None
-        msg = self.df.table("MSG", ["Message"])
-        for m in msg.get("Message", []):
-            text = m.split(b"\0", 1)[0].decode("ascii", "replace")
-            if text.startswith("Frame: "):
-                frame = text[7:]
-                break
+        frame = next((m[7:] for m in self._messages() if m.startswith("Frame: ")), None)
         found = lc.ardupilot_motor_pwm(self.params, frame)
         if found is None:
             return None

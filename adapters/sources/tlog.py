@@ -226,6 +226,10 @@ class TlogSource(lc.LogSource):
         self._select_vehicle()
         self._build_clock()
         self.nav = self._nav()
+        self.nav.airframe = lc.mav_type_airframe(self.mav_type)
+        self.nav.airframe_how = "" if self.mav_type is None else f"HEARTBEAT type {self.mav_type}"
+        if self.nav.airframe == "fixed-wing" and float(self.params.get("Q_ENABLE", 0.0) or 0.0) > 0:
+            self.nav.airframe, self.nav.airframe_how = "vtol", "Q_ENABLE 1"  # ArduPlane quadplane
         self.repair_nav()
         if self.tl.truncated_at is not None:
             lc.log.warning(
@@ -246,6 +250,10 @@ class TlogSource(lc.LogSource):
             self.tl.msgs[typ] = {k: v[sel] for k, v in tab.items()}
         hb = self.tl.msgs.get("HEARTBEAT")
         self.autopilot = int(np.bincount(hb["autopilot"].astype(int)).argmax()) if hb and len(hb["autopilot"]) else -1
+        # the vehicle's own type: heartbeats of its system from an autopilot (not a gimbal's or a
+        # companion's, MAV_AUTOPILOT_INVALID = 8)
+        own = hb["type"][hb["autopilot"].astype(int) != 8].astype(int) if hb else np.zeros(0, int)
+        self.mav_type: int | None = int(np.bincount(own).argmax()) if len(own) else None
         first = min(int(t["_t_us"][0]) for t in self.tl.msgs.values() if len(t["_t_us"]))
         self.t0_us = first
         self.t0_ns = first * 1000

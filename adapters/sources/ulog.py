@@ -102,6 +102,9 @@ class UlogSource(lc.LogSource):
         self.topics = {d.name: Columns(self.path, d.name, d.data) for d in self.ulog.data_list if d.multi_id == 0}
         self._set_clock()
         self.nav = self._nav()
+        mav_type = self.params.get("MAV_TYPE")
+        self.nav.airframe = lc.mav_type_airframe(None if mav_type is None else int(mav_type))
+        self.nav.airframe_how = "" if mav_type is None else f"MAV_TYPE {int(mav_type)}"
         self.repair_nav()
         cut = _cut_offset(self.path)
         if self.ulog.file_corruption or cut is not None:

@@ -16,6 +16,18 @@ sample): v = P', a = P''. Two fits:
   fc/10 = 0.2 Hz would add (2π·0.2)²·10 ≈ 16 m/s² of false acceleration, at 0.005 Hz
   ≈ 0.01 m/s². Never a double differentiation of position.
 
+Multirotors (``thrust_axis=True``, smoothing fits only): what the velocity's low-pass takes out
+above ``smoothing_hz`` is refilled from the thrust axis. A multirotor's rotors push along its body
+z axis, so above the drag pole (~0.05 Hz) its horizontal acceleration is the tilt of that thrust:
+a = g + f with f = -T z_b. A log's velocity, low-passed at fc (and on the shared copter logs
+already incoherent with the tilt above ~2 Hz), does not carry that acceleration, and the replayed
+body-axis specific force then holds a spurious g·θ wherever the attitude moves faster than fc. So
+the velocity becomes the complementary pair V = LP_fc(v_log) + HP_fc(W), W = ∫(g_e - T z_b^e) dt,
+with the specific thrust T = -z_b·(V_log' - g_e) (the low band's specific force along the body z
+axis, >= 0) and HP = 1 - LP the same zero-phase Butterworth. W is formed on a grid of at least
+40 Hz (MIN_THRUST_GRID_HZ) so that its spline follows the attitude spline's tilt between the
+logged samples; position and acceleration are that V's integral and derivative as above.
+
 Attitude: ``scipy.spatial.transform.RotationSpline`` through C_bc_e (body -> ECEF; ECEF is
 rigid, so its rate is omega_ebc_bc and its angular acceleration alpha_ebc_bc, both in body
 axes), optionally low-passed at ``att_smoothing_hz`` first. Gimbal angles: cubic splines of
@@ -93,6 +105,8 @@ class SplineTrajectory(Trajectory):
         self._pos, self._vel, self._acc = pos, vel, acc
         self._att = att
         self._gimbal = gimbal
+        #: the crossover (Hz) above which the acceleration follows the thrust axis, None = never
+        self.thrust_axis_hz: float | None = None
 
     def _clip(self, t_s: Array) -> Array:
         t = np.asarray(t_s, dtype=float)
@@ -137,11 +151,14 @@ def fit_trajectory(
     smoothing_hz: float | None = None,
     att_smoothing_hz: float | None = None,
     pos_corner_hz: float = 0.005,
+    thrust_axis: bool = False,
 ) -> SplineTrajectory:
     """Fit one consistent continuous-time trajectory through truth samples.
 
     t_s (N,) strictly increasing s; lat_rad, lon_rad, h_m (N,); v_n (N, 3) m/s NED;
-    C_bc_n (N, 3, 3) body -> NED; gimbal_rad (N, 3) optional pan, tilt, roll.
+    C_bc_n (N, 3, 3) body -> NED; gimbal_rad (N, 3) optional pan, tilt, roll; thrust_axis: a
+    multirotor, whose acceleration above ``smoothing_hz`` follows its thrust axis (module
+    docstring; ignored without smoothing).
     """
     t = np.asarray(t_s, dtype=float)
     n = t.shape[0]
@@ -162,6 +179,18 @@ def fit_trajectory(
     v_e = mv(Cne, vn)
     C_be = Cne @ Cbn
 
+    thrust_hz = None
+    rot = Rotation.from_matrix(C_be)
+    t_att = t
+    if att_smoothing_hz is not None and n >= 4:
+        grid, fs = _uniform_grid(t)
+        q = Slerp(t, rot)(grid).as_quat()
+        q = _continuous_quat(q)
+        q = _lowpass(q, fs, att_smoothing_hz)
+        rot = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True))
+        t_att = grid
+    att = RotationSpline(t_att, rot)
+
     if smoothing_hz is None:
         vs = CubicSpline(t, v_e, axis=0, bc_type="natural") if n >= 3 else None
         a_e = vs(t, 1) if vs is not None else np.zeros_like(v_e) + (v_e[1] - v_e[0]) / (t[1] - t[0])
@@ -169,8 +198,11 @@ def fit_trajectory(
         vel = acc = None
     else:
         grid, fs = _uniform_grid(t)
-        v_g = _lowpass(np.stack([np.interp(grid, t, v_e[:, j]) for j in range(3)], -1), fs, smoothing_hz)
-        V = CubicSpline(grid, v_g, axis=0)
+        v_raw = np.stack([np.interp(grid, t, v_e[:, j]) for j in range(3)], -1)
+        V = CubicSpline(grid, _lowpass(v_raw, fs, smoothing_hz), axis=0)
+        if thrust_axis and len(grid) >= 4 and smoothing_hz < 0.45 * fs:
+            r_g = r0 + np.stack([np.interp(grid, t, dr[:, j]) for j in range(3)], -1)
+            V, thrust_hz = _thrust_axis_velocity(v_raw, V, grid, r_g, att, smoothing_hz)
         IV = V.antiderivative()
         d = dr - (IV(t) - IV(t[0]))
         d_g = np.stack([np.interp(grid, t, d[:, j]) for j in range(3)], -1)
@@ -186,22 +218,94 @@ def fit_trajectory(
         vel = [_Sum(V, D.derivative(1), j, 0.0) for j in range(3)]
         acc = [_Sum(V.derivative(1), D.derivative(2), j, 0.0) for j in range(3)]
 
-    rot = Rotation.from_matrix(C_be)
-    t_att = t
-    if att_smoothing_hz is not None and n >= 4:
-        grid, fs = _uniform_grid(t)
-        q = Slerp(t, rot)(grid).as_quat()
-        q = _continuous_quat(q)
-        q = _lowpass(q, fs, att_smoothing_hz)
-        rot = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True))
-        t_att = grid
-    att = RotationSpline(t_att, rot)
-
     gim = None
     if gimbal_rad is not None:
         g = _check("gimbal_rad", gimbal_rad, (3,), n)
         gim = CubicSpline(t, np.unwrap(g, axis=0), axis=0) if n >= 3 else CubicSpline(t, g, axis=0, bc_type="natural")
-    return SplineTrajectory(t, r0, pos, vel, acc, att, gim)
+    out = SplineTrajectory(t, r0, pos, vel, acc, att, gim)
+    out.thrust_axis_hz = thrust_hz
+    return out
+
+
+#: Lowest rate (Hz) of the grid on which a multirotor's thrust-axis velocity is formed: 8 points
+#: per period at the 5 Hz Nyquist frequency of a 10 Hz log's attitude (a cubic spline's error there
+#: is ~(2π·5/40)⁴/384 ≈ 0.2 %)
+MIN_THRUST_GRID_HZ = 40.0
+#: Welch segment (s) of the coherence that sets the thrust-axis crossover (0.25 Hz bins) and the
+#: fewest segments it needs: with 8 the coherence of independent signals scatters to ~0.3
+#: (1 - 0.05^(1/7) at 95 %), below the 0.5 that marks the crossover
+THRUST_COHERENCE_SEG_S = 4.0
+THRUST_COHERENCE_MIN_SEGS = 8
+#: the coherence below which the logged velocity no longer follows the thrust axis
+THRUST_COHERENCE = 0.5
+#: lowest crossover (Hz): a multirotor's drag pole k/2π is ~0.05 Hz (k ~ 0.3 1/s), and gusts and
+#: drag changes live below ~0.5 Hz, where only the navigation solution knows them
+MIN_THRUST_CROSSOVER_HZ = 0.5
+
+
+def thrust_crossover_hz(t_s: Array, a_log: Array, a_thrust: Array, up_e: Array, fc_max_hz: float) -> float:
+    """Where a multirotor's logged velocity stops following its thrust axis (Hz).
+
+    a_log, a_thrust (N, 3) ECEF m/s² on the uniform ``t_s``: the logged velocity's derivative
+    and the acceleration of the thrust's tilt; up_e (3,) the local vertical. The horizontal parts'
+    Welch coherence (THRUST_COHERENCE_SEG_S segments, both horizontal axes summed) first falls
+    below THRUST_COHERENCE at the crossover, searched from MIN_THRUST_CROSSOVER_HZ up to
+    ``fc_max_hz`` (returned when the coherence never falls, or when the stretch is shorter than
+    THRUST_COHERENCE_MIN_SEGS segments).
+    """
+    from scipy.signal import csd, welch
+
+    fs = (len(t_s) - 1) / (t_s[-1] - t_s[0])
+    nper = int(round(THRUST_COHERENCE_SEG_S * fs))
+    if len(t_s) < THRUST_COHERENCE_MIN_SEGS * nper or fc_max_hz <= MIN_THRUST_CROSSOVER_HZ:
+        return fc_max_hz
+    pxy = pxx = pyy = 0.0
+    for x, y in ((a_log - np.outer(a_log @ up_e, up_e)), (a_thrust - np.outer(a_thrust @ up_e, up_e))), :
+        for j in range(3):
+            f, p = csd(x[:, j], y[:, j], fs=fs, nperseg=nper)
+            pxy = pxy + p
+            pxx = pxx + welch(x[:, j], fs=fs, nperseg=nper)[1]
+            pyy = pyy + welch(y[:, j], fs=fs, nperseg=nper)[1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coh = np.nan_to_num(np.abs(pxy) ** 2 / (pxx * pyy), nan=0.0)
+    band = (f >= MIN_THRUST_CROSSOVER_HZ) & (f <= fc_max_hz)
+    low = np.flatnonzero(band & (coh < THRUST_COHERENCE))
+    if not len(low):
+        return fc_max_hz
+    k = int(low[0])
+    if k == 0 or f[k] <= MIN_THRUST_CROSSOVER_HZ or not band[k - 1]:
+        return MIN_THRUST_CROSSOVER_HZ
+    # between the last coherent bin and the first incoherent one, linearly
+    c0, c1 = coh[k - 1], coh[k]
+    return float(f[k - 1] + (f[k] - f[k - 1]) * (c0 - THRUST_COHERENCE) / (c0 - c1))
+
+
+def _thrust_axis_velocity(v_log: Array, V: CubicSpline, grid: Array, r_e: Array, att: RotationSpline,
+                          fc_max_hz: float) -> tuple[CubicSpline, float]:
+    """The velocity LP(v_log) + HP(W) of a multirotor (module docstring) and its crossover (Hz).
+
+    v_log (len(grid), 3): the logged velocity (ECEF, m/s) on the uniform ``grid`` (s) before the
+    low-pass, V: its low-passed spline, r_e (len(grid), 3) ECEF position (m) there; att: the
+    body -> ECEF attitude spline; fc_max_hz: the velocity's low-pass, the highest crossover. The
+    crossover is :func:`thrust_crossover_hz`; the pair is complementary on the grid
+    (W + LP(v_log - W), one filter), and W's own spline on a grid of at least
+    MIN_THRUST_GRID_HZ carries the thrust axis between the logged samples.
+    """
+    fs = (len(grid) - 1) / (grid[-1] - grid[0])
+    up = max(1, int(np.ceil(MIN_THRUST_GRID_HZ / fs - 1e-9)))
+    tf = np.linspace(grid[0], grid[-1], (len(grid) - 1) * up + 1)
+    rf = np.stack([np.interp(tf, grid, r_e[:, j]) for j in range(3)], -1)
+    g_e = earth.gravity_ecef(rf)
+    z_b = att(tf).as_matrix()[:, :, 2]  # the body z axis (thrust points along -z) in ECEF
+    a_log = V(tf, 1)
+    f_low = a_log - g_e  # the low band's specific force (Coriolis, < 1e-3 m/s², left in the low band)
+    thrust = np.maximum(-np.einsum("ij,ij->i", z_b, f_low), 0.0)  # specific thrust T, m/s²
+    a_thrust = g_e - thrust[:, None] * z_b
+    up_e = -np.mean(g_e, axis=0)
+    fc = thrust_crossover_hz(tf, a_log, a_thrust, up_e / np.linalg.norm(up_e), fc_max_hz)
+    w_f = CubicSpline(tf, a_thrust, axis=0).antiderivative()(tf)
+    low = CubicSpline(grid, _lowpass(v_log - w_f[::up], fs, fc), axis=0)
+    return CubicSpline(tf, w_f + low(tf), axis=0), fc
 
 
 def _continuous_quat(q: Array) -> Array:
