@@ -725,6 +725,10 @@ def run_notes(sim: Simulation) -> tuple[list[str], list[str]]:
         notes.append(f"JSBSim trim {desc['trim']}")
     if desc.get("stop_reason"):
         notes.append(f"stopped: {desc['stop_reason']}")
+    thrust = desc.get("thrust_axis_hz")
+    if isinstance(thrust, list) and thrust:  # a multirotor's log: where the thrust axis took over
+        notes.append("multirotor: acceleration from the thrust axis above "
+                     + ", ".join(f"{float(f):.2f}" for f in thrust) + " Hz")
     report = getattr(sim.profile, "run_warnings", None)
     if callable(report):
         limits = list(report())

@@ -275,6 +275,8 @@ class NavLog:
     #: what flew, from the log's own vehicle type (:data:`AIRFRAMES`), and the record that says so
     airframe: str = "unknown"
     airframe_how: str = ""
+    #: the thrust-axis crossover (Hz) of each segment fitted so far (:func:`build_segments`)
+    thrust_axis_hz: list[float] = field(default_factory=list)
 
 
 #: airframe classes a log source names (NavLog.airframe); a "multirotor" pushes along its body z
@@ -933,6 +935,8 @@ def build_segments(nav: NavLog, opts: LogOptions, status: list[Implausible] | No
         if len(pieces) > 1:
             label += f" (segment {k + 1}/{len(pieces)})"
         traj = fit_piece(p, opts, thrust)
+        if getattr(traj, "thrust_axis_hz", None) is not None:
+            nav.thrust_axis_hz.append(float(traj.thrust_axis_hz))  # type: ignore[attr-defined]
         found = physical_check(traj, p.t_s, opts.imu_range_mps2)
         for st in status or []:
             a, b = max(st.t0_s, float(p.t_s[0])), min(st.t1_s, float(p.t_s[-1]))
@@ -966,6 +970,7 @@ class LogSource(TruthSource):
     def describe(self) -> dict[str, Any]:
         return {"name": self.path, "sha256": file_sha256(self.path), "format": self.FORMAT,
                 "truth": self.opts.truth, "airframe": self.nav.airframe,
+                "thrust_axis_hz": [round(f, 3) for f in self.nav.thrust_axis_hz],
                 "notes": [*self.nav.notes, thrust_axis_note(self.nav, self.opts)],
                 "nav_events": [e.record() for e in self.nav.events]}
 

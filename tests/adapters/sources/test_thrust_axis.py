@@ -97,6 +97,8 @@ def test_shared_logs_name_their_airframe(name: str) -> None:
 
     src = make_source(str(LOGS / name), {})
     try:
+        for seg in src.segments():
+            list(seg.pieces)
         d = src.describe()
     finally:
         src.close()
@@ -104,3 +106,7 @@ def test_shared_logs_name_their_airframe(name: str) -> None:
     said = d["notes"][-1]
     assert said.startswith("acceleration: ")
     assert ("thrust axis" in said) == (SHARED[name] == "multirotor"), said
+    # every segment of a multirotor says where its thrust axis took over: 0.5 Hz ... the 5 Hz
+    # smoothing corner (at most 0.4 x the stream's rate)
+    assert bool(d["thrust_axis_hz"]) == (SHARED[name] == "multirotor")
+    assert all(0.5 <= f <= 5.0 for f in d["thrust_axis_hz"]), d["thrust_axis_hz"]
