@@ -5,6 +5,14 @@ pitch_rad, yaw_rad`` and optionally ``pan_rad, tilt_rad, groll_rad`` (for ``--gi
 Rows are fitted by the core resampler (exactly through every row by default; ``smoothing``
 in Hz low-passes the velocity). Missing columns, NaNs, non-monotonic time or a gap longer
 than ``max_gap_s`` are errors naming the row.
+
+The exact fit passes through every row's position *and* velocity, so rows whose positions do not
+follow their velocities (positions rounded in the file, from another sensor, velocities in another
+frame or unit) make its acceleration swing between the rows: a position off by e over a step dt
+forces about 5.8·e/dt² (the quintic's peak, :func:`row_mismatch_mps2`). Where that exceeds
+MAX_ROW_SWING_MPS2 the file is an input error naming the row, and saying that ``smoothing``
+(acceleration from the velocity) reads such rows. Lat/lon rounded to 1e-8 rad (6 cm) at 50 Hz
+otherwise replay as a specific force of up to 735 m/s².
 """
 
 from __future__ import annotations
@@ -17,14 +25,36 @@ from typing import Any
 
 import numpy as np
 
+from ...core import earth
 from ...core.resample import find_breaks, fit_trajectory
-from ...core.rotation import euler_to_dcm
+from ...core.rotation import euler_to_dcm, mv
 from ...errors import InputError, UsageError
 from ...plugins import Segment, TruthSource
 
 REQUIRED = ("t_s", "lat", "lon", "h_m", "vn_mps", "ve_mps", "vd_mps", "roll", "pitch", "yaw")
 ANGLES = {"lat", "lon", "roll", "pitch", "yaw", "pan", "tilt", "groll"}
 GIMBAL = ("pan", "tilt", "groll")
+
+
+#: Largest acceleration swing (m/s²) between rows that the exact fit may make up for rows whose
+#: position and velocity disagree: 0.1 m/s² is ten times a tactical-grade accelerometer's bias
+#: (1 mg), so the truth error stays below what the simulated sensor errors add; a consistent
+#: file's own swing is its trapezoid-versus-Hermite error, O(dt³·jerk) (1e-6 m/s² on a 50 Hz
+#: synthetic turn)
+MAX_ROW_SWING_MPS2 = 0.1
+#: peak of the second derivative of the quintic blend 10s³ − 15s⁴ + 6s⁵ that carries a position
+#: offset across a step with the end velocities and accelerations held: max |p''| = 10/√3 ≈ 5.77
+_QUINTIC_PEAK = 10.0 / math.sqrt(3.0)
+
+
+def row_mismatch_mps2(t_s: np.ndarray, r_e: np.ndarray, v_e: np.ndarray, a_e: np.ndarray) -> np.ndarray:
+    """The acceleration swing (m/s², per step) that the exact fit makes between consecutive rows
+    at ``t_s`` (N,) with ECEF positions, velocities and accelerations (N, 3): the position step's
+    disagreement with the integral of the Hermite cubic of the velocity, e = Δr − dt·(v0 + v1)/2
+    − dt²·(a0 − a1)/12, times 5.77/dt² (N-1,)."""
+    dt = np.diff(t_s)[:, None]
+    e = np.diff(r_e, axis=0) - dt * (v_e[1:] + v_e[:-1]) / 2.0 - dt ** 2 * (a_e[:-1] - a_e[1:]) / 12.0
+    return _QUINTIC_PEAK * np.linalg.norm(e, axis=1) / dt[:, 0] ** 2
 
 
 def sha256_file(path: str | Path) -> str:
@@ -107,4 +137,21 @@ class CsvTruthSource(TruthSource):
         gim = np.stack([cols[g] for g in GIMBAL], -1) if has_gimbal else None
         traj = fit_trajectory(t, cols["lat"], cols["lon"], cols["h_m"], v_n, euler_to_dcm(rpy),
                               gimbal_rad=gim, smoothing_hz=self.smoothing_hz)
+        if self.smoothing_hz is None and len(t) >= 3:
+            self._check_rows(t, cols, v_n, traj)
         yield Segment(0, iter([traj]), self.path.name)
+
+    def _check_rows(self, t: np.ndarray, cols: dict[str, np.ndarray], v_n: np.ndarray, traj: Any) -> None:
+        """InputError where the exact fit's acceleration swings by more than MAX_ROW_SWING_MPS2
+        between two rows (their position and velocity disagree; module docstring)."""
+        r_e = earth.geodetic_to_ecef(cols["lat"], cols["lon"], cols["h_m"])
+        v_e = mv(earth.C_n_e(cols["lat"], cols["lon"]), v_n)
+        swing = row_mismatch_mps2(t, r_e, v_e, traj.state(t).a_e)
+        k = int(np.argmax(swing))
+        if swing[k] > MAX_ROW_SWING_MPS2:
+            n_bad = int(np.sum(swing > MAX_ROW_SWING_MPS2))
+            raise InputError(
+                f"{self.path}: the rows' positions do not follow their velocities (from data row {k + 1} to "
+                f"{k + 2}, t_s = {t[k]:.6f}: the exact fit would swing the acceleration by {swing[k]:.3g} m/s²; "
+                f"{n_bad} of {len(swing)} steps above {MAX_ROW_SWING_MPS2:g}); rounded positions or velocities "
+                "of another frame or unit? smoothing=HZ (--smoothing) takes the acceleration from the velocity")
