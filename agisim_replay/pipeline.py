@@ -56,7 +56,7 @@ Array = np.ndarray
 
 #: keys every source may receive in ``source_options``
 COMMON_SOURCE_OPTIONS = {"truth", "max_gap_s", "strict", "smoothing", "jsbsim_root", "imu_rate_hz", "origin",
-                         "imu_range_mps2", "thrust_axis"}
+                         "imu_range_mps2", "thrust_axis", "nav_point_m"}
 
 
 @dataclass

@@ -51,7 +51,7 @@ log = logging.getLogger("agisim_replay")
 #: strict, smoothing, origin, imu_range_mps2 and thrust_axis.
 COMMON_KEYS = frozenset(
     {"truth", "max_gap_s", "strict", "smoothing", "imu_rate_hz", "jsbsim_root", "gimbal", "origin",
-     "imu_range_mps2", "thrust_axis"}
+     "imu_range_mps2", "thrust_axis", "nav_point_m"}
 )
 
 #: GPS epoch (1980-01-06) in Unix seconds.
@@ -99,6 +99,9 @@ class LogOptions:
     #: "auto" (a multirotor's log: on), "on" or "off": above the velocity's low-pass the
     #: acceleration follows the thrust axis (core.resample, ``thrust_axis``)
     thrust_axis: str = "auto"
+    #: where the log's navigation solution refers to, from the centre of gravity, body FRD (m):
+    #: the thrust-axis model adds that point's motion about the CG (option ``nav_point_m``)
+    nav_point_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _as_bool(name: str, value: Any) -> bool:
@@ -155,7 +158,22 @@ def parse_options(options: dict[str, Any] | None, own: dict[str, Any]) -> LogOpt
     if thrust not in THRUST_AXIS_CHOICES:
         raise UsageError(f"source option thrust_axis must be auto, on or off, got {opts.get('thrust_axis')!r}")
     return LogOptions(truth, max_gap, strict, smoothing, extra, parse_origin(opts.get("origin")),
-                      imu_range if imu_range > 0 else math.inf, thrust)
+                      imu_range if imu_range > 0 else math.inf, thrust, parse_vector_m("nav_point_m", opts.get("nav_point_m")))
+
+
+def parse_vector_m(name: str, value: Any) -> tuple[float, float, float]:
+    """Option ``name``: "X,Y,Z" (m, body FRD) or a sequence of 3 numbers, each within ±10 m
+    (a point on the airframe); None = (0, 0, 0)."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return (0.0, 0.0, 0.0)
+    parts: Any = value.split(",") if isinstance(value, str) else value
+    try:
+        x, y, z = (float(v) for v in parts)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"source option {name} needs X,Y,Z in metres (body FRD), got {value!r}") from err
+    if not all(math.isfinite(v) and abs(v) <= 10.0 for v in (x, y, z)):
+        raise UsageError(f"source option {name} needs X,Y,Z within ±10 m (a point on the airframe), got {value!r}")
+    return (x, y, z)
 
 
 #: values of the source option ``thrust_axis``
@@ -806,7 +824,7 @@ def fit_piece(piece: Piece, opts: LogOptions, thrust_axis: bool = False) -> Traj
     return fit_trajectory(
         piece.t_s, piece.llh[:, 0], piece.llh[:, 1], piece.llh[:, 2], piece.v_n, piece.C_bc_n,
         gimbal_rad=piece.gimbal_rad, smoothing_hz=velocity_corner_hz(piece.t_s, opts.smoothing_hz),
-        thrust_axis=thrust_axis,
+        thrust_axis=thrust_axis, nav_point_b_m=np.array(opts.nav_point_m) if any(opts.nav_point_m) else None,
     )
 
 

@@ -66,7 +66,16 @@ replays it). Every run of compare also reports, from the signals before the comm
   vibration band);
 * ``vibration`` (with ``--vibration``): the model's provenance and ``residual_psd_db``: the same
   distance between the simulated vibration (simulated with − without it) and the recorded
-  residual (recorded − simulated without it), per sensor and axis in the air.
+  residual (recorded − simulated without it), per sensor and axis in the air;
+* ``thrust_line`` (a multirotor replayed on its thrust axis, core.resample): where the recorded
+  IMU sits from the thrust line, ``nav_point_m`` [x, y, z] m body FRD, the least-squares lever
+  arm r whose rigid-body acceleration α × r + ω × (ω × r) (from the replayed attitude) best
+  explains the horizontal residual (recorded − simulated, x and y) in steady flight between
+  THRUST_LINE_BAND_HZ, with its standard errors ``se_m`` (x and y rest on the yaw acceleration
+  alone, so they are often poorly known), the share of that residual's variance it explains and
+  the band.
+  Replaying with ``--source-opt nav_point_m=X,Y,Z`` puts that motion into the truth; the
+  replayed attitude is independent of the accelerometer's vibration, so r is not biased by it.
 """
 
 from __future__ import annotations
@@ -120,6 +129,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smoothing", type=float, metavar="HZ", help="velocity low-pass of the resampler")
     parser.add_argument("--max-gap", type=float, dest="max_gap_s", metavar="S", help="longest gap inside a segment")
     parser.add_argument("--origin", metavar="LAT,LON,ALT", help="origin of a log whose position is local only")
+    parser.add_argument("--thrust-axis", dest="thrust_axis", choices=["auto", "on", "off"],
+                        help="a multirotor's acceleration above the velocity's coherent band from its thrust axis "
+                             "(auto: when the log says multirotor; the default)")
     parser.add_argument("--source-opt", action="append", default=[], metavar="KEY=VALUE", help="any source option")
     v = parser.add_argument_group("vibration and front end of the simulated IMU")
     v.add_argument("--vibration", default="none", metavar="SPEC",
@@ -486,6 +498,59 @@ def hover_statistics(al: Aligned, fs_hz: float) -> dict[str, Any]:
     return out
 
 
+#: band (Hz) of the thrust-line lever arm: above the drag and gust band, at most compare's 5 Hz
+#: low-pass and 0.4 × the recorded rate (where the attitude still carries the flight's rotation)
+THRUST_LINE_BAND_HZ = (1.0, 5.0)
+
+
+def thrust_line(al: Aligned, fs_hz: float, mask: np.ndarray | None = None) -> dict[str, Any] | None:
+    """The recorded IMU's lever arm from the thrust line (see the module docstring), over
+    ``mask`` (default: steady flight); None with fewer than 200 samples."""
+    from scipy.signal import butter, sosfiltfilt
+
+    m = flight_mask(al) if mask is None else mask
+    lo, hi = THRUST_LINE_BAND_HZ[0], min(THRUST_LINE_BAND_HZ[1], 0.4 * fs_hz)
+    if m.sum() < 200 or hi <= lo:
+        return None
+    sos = butter(2, [lo, hi], btype="band", fs=fs_hz, output="sos")
+    w = al.gyro_truth_raw
+    dw = np.zeros_like(w)
+    rows: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    for r in _runs(al.t_s, 2.5 / fs_hz):
+        if r.stop - r.start < 60:
+            continue
+        dw[r] = np.gradient(w[r], al.t_s[r], axis=0)
+    # rows of α × r + ω × (ω × r) = (K(α) + ω ωᵀ − |ω|² I) r for the x and y components
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0], K[:, 1, 2] = -dw[:, 2], dw[:, 1], dw[:, 2], -dw[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -dw[:, 1], dw[:, 0]
+    M = K + np.einsum("ki,kj->kij", w, w) - np.einsum("ki,ki->k", w, w)[:, None, None] * np.eye(3)
+    res = al.acc_rec_raw - al.acc_truth_raw
+    keep = np.zeros(len(w), bool)
+    for r in _runs(al.t_s, 2.5 / fs_hz):
+        if r.stop - r.start < 60:
+            continue
+        Mb = sosfiltfilt(sos, M[r].reshape(len(M[r]), 9), axis=0).reshape(-1, 3, 3)
+        yb = sosfiltfilt(sos, res[r], axis=0)
+        sel = m[r]
+        rows += [Mb[sel, 0, :], Mb[sel, 1, :]]
+        ys += [yb[sel, 0], yb[sel, 1]]
+        keep[r] = sel
+    if keep.sum() < 200:
+        return None
+    A, y = np.concatenate(rows), np.concatenate(ys)
+    r_b, *_ = np.linalg.lstsq(A, y, rcond=None)
+    e = y - A @ r_b
+    explained = 1.0 - float(np.var(e) / np.var(y)) if np.var(y) > 0 else 0.0
+    # standard errors: the band-passed rows are correlated; a band B wide holds 2·B independent
+    # values per second (Nyquist), so the covariance is scaled by fs / (2 B)
+    cov = np.linalg.pinv(A.T @ A) * float(np.mean(e ** 2)) * fs_hz / (2.0 * (hi - lo))
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return {"nav_point_m": [round(float(v), 4) for v in r_b], "se_m": [round(float(v), 4) for v in se],
+            "explained": round(explained, 4), "band_hz": [lo, round(hi, 3)], "n": int(keep.sum())}
+
+
 def residual_psd(al: Aligned, fs_hz: float) -> dict[str, Any]:
     """PSD distance per sensor and axis in the air between the simulated vibration (simulated with
     minus without it) and the recorded residual (recorded minus simulated without it), over the
@@ -596,6 +661,7 @@ def compare_log(path: str, *, imu_name: str | None = None, lowpass_hz: float = 5
         raise UsageError(f"{vibration_out} exists (remove it first)")
     src = make_source(path, dict(source_options or {}))
     model = None
+    thrust_hz: list[float] = []
     try:
         imu = pick_imu(src, imu_name)
         if vibration == "fit":
@@ -609,6 +675,7 @@ def compare_log(path: str, *, imu_name: str | None = None, lowpass_hz: float = 5
             run["vibration"] = model.to_dict()
         al, meta = align(src, imu, lowpass_hz=lowpass_hz, rate_hz=rate_hz, air_height_m=air_height_m,
                          air_speed_mps=air_speed_mps, run=run)
+        thrust_hz = list(getattr(getattr(src, "nav", None), "thrust_axis_hz", []) or [])
     finally:
         src.close()
     fs = float(meta["recorded_rate_hz"])
@@ -616,6 +683,8 @@ def compare_log(path: str, *, imu_name: str | None = None, lowpass_hz: float = 5
     result.update({"log": path, "imu": imu.name, "offset_m": [float(v) for v in imu.offset_m],
                    "vehicle_lpf_hz": {"gyro": imu.lpf_gyro_hz, "accel": imu.lpf_accel_hz}, **meta})
     result["hover"] = hover_statistics(al, fs)
+    if thrust_hz:
+        result["thrust_line"] = thrust_line(al, fs)
     if model is not None:
         result["vibration"] = {"spec": vibration if isinstance(vibration, str) else "inline",
                                "source": model.source, "residual_psd_db": residual_psd(al, fs)}
@@ -700,7 +769,7 @@ def run(args: argparse.Namespace) -> int:
     from ..cli import _kv
 
     opts: dict[str, Any] = dict(_kv(x) for x in args.source_opt)
-    for name in ("truth", "smoothing", "max_gap_s", "origin"):
+    for name in ("truth", "smoothing", "max_gap_s", "origin", "thrust_axis"):
         v = getattr(args, name)
         if v is not None:
             opts[name] = v
@@ -748,6 +817,12 @@ def run(args: argparse.Namespace) -> int:
         h = hv[ax]
         print(f"hover accel {ax} ({hv['n']} samples): rms rec {_fmt(h['rms_rec'], '7.4f')} sim {_fmt(h['rms_sim'], '7.4f')} "
               f"m/s^2, kurtosis rec {_fmt(h['kurtosis_rec'], '6.2f')} sim {_fmt(h['kurtosis_sim'], '6.2f')}", file=out)
+    tl = result.get("thrust_line")
+    if tl:
+        r, se = tl["nav_point_m"], tl["se_m"]
+        print(f"thrust line: the IMU at x {r[0]:+.3f} ± {se[0]:.3f}, y {r[1]:+.3f} ± {se[1]:.3f}, z {r[2]:+.3f} ± "
+              f"{se[2]:.3f} m from it (explains {100 * tl['explained']:.0f} % of the {tl['band_hz'][0]:g}-"
+              f"{tl['band_hz'][1]:g} Hz horizontal residual; --source-opt nav_point_m=X,Y,Z replays it)", file=out)
     if "vibration" in result:
         v = result["vibration"]
         print(f"vibration: {v['source']}", file=out)

@@ -26,7 +26,11 @@ the velocity becomes the complementary pair V = LP_fc(v_log) + HP_fc(W), W = ∫
 with the specific thrust T = -z_b·(V_log' - g_e) (the low band's specific force along the body z
 axis, >= 0) and HP = 1 - LP the same zero-phase Butterworth. W is formed on a grid of at least
 40 Hz (MIN_THRUST_GRID_HZ) so that its spline follows the attitude spline's tilt between the
-logged samples; position and acceleration are that V's integral and derivative as above.
+logged samples; position and acceleration are that V's integral and derivative as above. The
+thrust acts at the centre of gravity; a log's navigation solution refers to the point its
+estimator tracks (the autopilot's IMU unless the autopilot corrects its outputs to the body
+origin), so with that point at ``nav_point_b_m`` from the CG (body axes) W's acceleration also
+carries the point's rigid-body motion about the CG, C_b_e (α × r + ω × (ω × r)).
 
 Attitude: ``scipy.spatial.transform.RotationSpline`` through C_bc_e (body -> ECEF; ECEF is
 rigid, so its rate is omega_ebc_bc and its angular acceleration alpha_ebc_bc, both in body
@@ -152,13 +156,15 @@ def fit_trajectory(
     att_smoothing_hz: float | None = None,
     pos_corner_hz: float = 0.005,
     thrust_axis: bool = False,
+    nav_point_b_m: Array | None = None,
 ) -> SplineTrajectory:
     """Fit one consistent continuous-time trajectory through truth samples.
 
     t_s (N,) strictly increasing s; lat_rad, lon_rad, h_m (N,); v_n (N, 3) m/s NED;
     C_bc_n (N, 3, 3) body -> NED; gimbal_rad (N, 3) optional pan, tilt, roll; thrust_axis: a
     multirotor, whose acceleration above ``smoothing_hz`` follows its thrust axis (module
-    docstring; ignored without smoothing).
+    docstring; ignored without smoothing); nav_point_b_m (3,) m: where the samples' point sits
+    from the centre of gravity in body axes (thrust axis only; None = at it).
     """
     t = np.asarray(t_s, dtype=float)
     n = t.shape[0]
@@ -202,7 +208,7 @@ def fit_trajectory(
         V = CubicSpline(grid, _lowpass(v_raw, fs, smoothing_hz), axis=0)
         if thrust_axis and len(grid) >= 4 and smoothing_hz < 0.45 * fs:
             r_g = r0 + np.stack([np.interp(grid, t, dr[:, j]) for j in range(3)], -1)
-            V, thrust_hz = _thrust_axis_velocity(v_raw, V, grid, r_g, att, smoothing_hz)
+            V, thrust_hz = _thrust_axis_velocity(v_raw, V, grid, r_g, att, smoothing_hz, nav_point_b_m)
         IV = V.antiderivative()
         d = dr - (IV(t) - IV(t[0]))
         d_g = np.stack([np.interp(grid, t, d[:, j]) for j in range(3)], -1)
@@ -281,7 +287,7 @@ def thrust_crossover_hz(t_s: Array, a_log: Array, a_thrust: Array, up_e: Array, 
 
 
 def _thrust_axis_velocity(v_log: Array, V: CubicSpline, grid: Array, r_e: Array, att: RotationSpline,
-                          fc_max_hz: float) -> tuple[CubicSpline, float]:
+                          fc_max_hz: float, nav_point_b_m: Array | None = None) -> tuple[CubicSpline, float]:
     """The velocity LP(v_log) + HP(W) of a multirotor (module docstring) and its crossover (Hz).
 
     v_log (len(grid), 3): the logged velocity (ECEF, m/s) on the uniform ``grid`` (s) before the
@@ -289,18 +295,25 @@ def _thrust_axis_velocity(v_log: Array, V: CubicSpline, grid: Array, r_e: Array,
     body -> ECEF attitude spline; fc_max_hz: the velocity's low-pass, the highest crossover. The
     crossover is :func:`thrust_crossover_hz`; the pair is complementary on the grid
     (W + LP(v_log - W), one filter), and W's own spline on a grid of at least
-    MIN_THRUST_GRID_HZ carries the thrust axis between the logged samples.
+    MIN_THRUST_GRID_HZ carries the thrust axis between the logged samples. nav_point_b_m (3,) m:
+    the samples' point from the centre of gravity, body axes (its motion about the CG joins W).
     """
     fs = (len(grid) - 1) / (grid[-1] - grid[0])
     up = max(1, int(np.ceil(MIN_THRUST_GRID_HZ / fs - 1e-9)))
     tf = np.linspace(grid[0], grid[-1], (len(grid) - 1) * up + 1)
     rf = np.stack([np.interp(tf, grid, r_e[:, j]) for j in range(3)], -1)
     g_e = earth.gravity_ecef(rf)
-    z_b = att(tf).as_matrix()[:, :, 2]  # the body z axis (thrust points along -z) in ECEF
+    C_be = att(tf).as_matrix()
+    z_b = C_be[:, :, 2]  # the body z axis (thrust points along -z) in ECEF
     a_log = V(tf, 1)
     f_low = a_log - g_e  # the low band's specific force (Coriolis, < 1e-3 m/s², left in the low band)
     thrust = np.maximum(-np.einsum("ij,ij->i", z_b, f_low), 0.0)  # specific thrust T, m/s²
     a_thrust = g_e - thrust[:, None] * z_b
+    if nav_point_b_m is not None and np.any(nav_point_b_m):
+        r_b = np.asarray(nav_point_b_m, dtype=float)
+        w, al = att(tf, 1), att(tf, 2)  # body rate and angular acceleration w.r.t. ECEF, body axes
+        a_rel = np.cross(al, r_b) + np.cross(w, np.cross(w, r_b))
+        a_thrust = a_thrust + np.einsum("kij,kj->ki", C_be, a_rel)
     up_e = -np.mean(g_e, axis=0)
     fc = thrust_crossover_hz(tf, a_log, a_thrust, up_e / np.linalg.norm(up_e), fc_max_hz)
     w_f = CubicSpline(tf, a_thrust, axis=0).antiderivative()(tf)

@@ -34,9 +34,19 @@ def _tilt(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return roll, pitch
 
 
-def _multirotor_log(noise_mps: float = 0.01, lp_hz: float | None = 1.0, seed: int = 3):
+def _body_rates(tf: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(omega_b, alpha_b) (N, 3) of C_b_n on the 1 kHz clock tf: the skew part of C^T dC/dt
+    (central differences, O(dt²) ~ 1e-6 relative at these rates)."""
+    W = np.einsum("kji,kjl->kil", C, np.gradient(C, tf, axis=0))
+    w = np.column_stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]])
+    return w, np.gradient(w, tf, axis=0)
+
+
+def _multirotor_log(noise_mps: float = 0.01, lp_hz: float | None = 1.0, seed: int = 3,
+                    nav_point_b_m: np.ndarray | None = None):
     """10 Hz rows (t, lat, lon, h, v_n, C_b_n) of the ideal multirotor and its true NED velocity
-    on a fine clock (t_fine, v_fine)."""
+    on a fine clock (t_fine, v_fine); with ``nav_point_b_m`` the rows' position and velocity are
+    those of that point (body axes, from the CG), as an estimator at an offset IMU logs them."""
     from scipy.signal import butter, sosfiltfilt
 
     tf = np.arange(0.0, DURATION_S, 1e-3)
@@ -48,6 +58,10 @@ def _multirotor_log(noise_mps: float = 0.01, lp_hz: float | None = 1.0, seed: in
     v_h = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (a_h[1:] + a_h[:-1]) * 1e-3, axis=0)])
     v_h -= v_h.mean(axis=0)
     p_h = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (v_h[1:] + v_h[:-1]) * 1e-3, axis=0)])
+    if nav_point_b_m is not None:  # the point's velocity and position: + C (ω × r), + C r
+        w, _ = _body_rates(tf, C)
+        v_h = v_h + np.einsum("kij,kj->ki", C, np.cross(w, nav_point_b_m))[:, :2]
+        p_h = p_h + np.einsum("kij,j->ki", C, nav_point_b_m)[:, :2]
     step = int(round(1.0 / (1e-3 * FS_LOG)))  # 1 kHz truth -> 10 Hz rows
     t = tf[::step]
     v_log = v_h[::step].copy()
@@ -159,3 +173,33 @@ def test_too_short_or_incoherent_stretches() -> None:
     assert thrust_crossover_hz(t, np.zeros_like(b), b, up, 4.0) == MIN_THRUST_CROSSOVER_HZ
     # identical: coherent up to the cap
     assert thrust_crossover_hz(t, a, a, up, 4.0) == 4.0
+
+
+def test_the_nav_point_s_motion_about_the_cg_joins_the_thrust_axis() -> None:
+    """An estimator at an IMU 5 cm above the CG (r = [0, 0, -0.05] m, FRD) logs that point's
+    velocity. Its true specific force is the thrust's plus its motion about the CG,
+    α × r + ω × (ω × r): for the 1° wobbles at ~3 Hz, (2π·3)²·1°·5 cm ≈ 0.3 m/s² along x and y.
+    With ``nav_point_b_m`` the fit carries that of its own attitude (the rotation spline's α and ω,
+    what the kinematics downstream uses for every lever arm) to within 8 % (measured 5.0 / 4.6 %:
+    the spline's α is piecewise linear with a kink at every 10 Hz sample, which W's 40 Hz cubic
+    spline rounds off); against the
+    exact α it is as good as a 10 Hz attitude allows: a cubic spline's second derivative of a
+    3 Hz sinusoid sampled at 10 Hz is off by about (ωh)²/12 = 30 %. Without it, it is missing whole."""
+    r = np.array([0.0, 0.0, -0.05])
+    t, lat, lon, h, v_n, C, tf, _ = _multirotor_log(nav_point_b_m=r)
+    tq = np.arange(10.0, DURATION_S - 10.0, 0.005)
+    Cf = euler_to_dcm(np.column_stack([*_tilt(tf), np.zeros_like(tf)]))
+    w, al = _body_rates(tf, Cf)
+    lever = np.cross(al, r) + np.cross(w, np.cross(w, r))
+    exact = _band(np.column_stack([np.interp(tq, tf, lever[:, j]) for j in range(2)]), 200.0, 2.0)
+    traj = fit_trajectory(t, lat, lon, h, v_n, C, smoothing_hz=4.0, thrust_axis=True, nav_point_b_m=r)
+    s = traj.state(tq)
+    own = _band((np.cross(s.alpha_eb_b, r) + np.cross(s.omega_eb_b, np.cross(s.omega_eb_b, r)))[:, :2], 200.0, 2.0)
+    f_with, _ = exact_rates(s)
+    f_without, _ = exact_rates(fit_trajectory(t, lat, lon, h, v_n, C, smoothing_hz=4.0, thrust_axis=True).state(tq))
+    hp_with, hp_without = _band(f_with[:, :2], 200.0, 2.0), _band(f_without[:, :2], 200.0, 2.0)
+    size = np.sqrt(np.mean(exact ** 2, axis=0))
+    assert np.all(size > 0.15), size
+    assert np.all(np.sqrt(np.mean((hp_with - own) ** 2, axis=0)) < 0.08 * size)
+    assert np.all(np.sqrt(np.mean((hp_with - exact) ** 2, axis=0)) < 0.35 * size)
+    assert np.all(np.sqrt(np.mean((hp_without - exact) ** 2, axis=0)) > 0.9 * size)
