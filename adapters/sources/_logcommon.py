@@ -329,8 +329,7 @@ def mav_type_airframe(mav_type: int | None) -> str:
 def ardupilot_airframe(messages: list[str], params: dict[str, float]) -> tuple[str, str]:
     """(airframe, the record that says so) of an ArduPilot DataFlash log from its text messages
     (the firmware line, "Frame: ...") and parameters (FRAME_CLASS, Q_ENABLE)."""
-    firmware = next((m for m in messages if any(w in m for w in ("Copter", "Plane", "Rover", "Sub", "Tracker",
-                                                                 "Blimp", "APMrover"))), "")
+    firmware = next((m for m in messages if m.startswith(("Ardu", "APM:", "APMrover", "AntennaTracker", "Blimp"))), "")
     if "Copter" in firmware:
         if params.get("FRAME_CLASS") is not None:
             cls = int(params["FRAME_CLASS"])

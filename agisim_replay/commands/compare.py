@@ -513,28 +513,24 @@ def thrust_line(al: Aligned, fs_hz: float, mask: np.ndarray | None = None) -> di
     if m.sum() < 200 or hi <= lo:
         return None
     sos = butter(2, [lo, hi], btype="band", fs=fs_hz, output="sos")
-    w = al.gyro_truth_raw
-    dw = np.zeros_like(w)
+    res = al.acc_rec_raw - al.acc_truth_raw
     rows: list[np.ndarray] = []
     ys: list[np.ndarray] = []
+    keep = np.zeros(len(al.t_s), bool)
     for r in _runs(al.t_s, 2.5 / fs_hz):
         if r.stop - r.start < 60:
             continue
-        dw[r] = np.gradient(w[r], al.t_s[r], axis=0)
-    # rows of α × r + ω × (ω × r) = (K(α) + ω ωᵀ − |ω|² I) r for the x and y components
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0], K[:, 1, 2] = -dw[:, 2], dw[:, 1], dw[:, 2], -dw[:, 0]
-    K[:, 2, 0], K[:, 2, 1] = -dw[:, 1], dw[:, 0]
-    M = K + np.einsum("ki,kj->kij", w, w) - np.einsum("ki,ki->k", w, w)[:, None, None] * np.eye(3)
-    res = al.acc_rec_raw - al.acc_truth_raw
-    keep = np.zeros(len(w), bool)
-    for r in _runs(al.t_s, 2.5 / fs_hz):
-        if r.stop - r.start < 60:
-            continue
-        Mb = sosfiltfilt(sos, M[r].reshape(len(M[r]), 9), axis=0).reshape(-1, 3, 3)
+        w = al.gyro_truth_raw[r]  # the replayed rate: free of the accelerometer's vibration
+        dw = np.gradient(w, al.t_s[r], axis=0)
+        # α × r + ω × (ω × r) = (A(α) + ω ωᵀ − |ω|² I) r, A(α) the cross-product matrix of α
+        M = np.zeros((len(w), 3, 3))
+        M[:, 0, 1], M[:, 0, 2], M[:, 1, 0], M[:, 1, 2], M[:, 2, 0], M[:, 2, 1] = (
+            -dw[:, 2], dw[:, 1], dw[:, 2], -dw[:, 0], -dw[:, 1], dw[:, 0])
+        M += np.einsum("ki,kj->kij", w, w) - np.einsum("ki,ki->k", w, w)[:, None, None] * np.eye(3)
+        Mb = sosfiltfilt(sos, M.reshape(len(w), 9), axis=0).reshape(-1, 3, 3)
         yb = sosfiltfilt(sos, res[r], axis=0)
         sel = m[r]
-        rows += [Mb[sel, 0, :], Mb[sel, 1, :]]
+        rows += [Mb[sel, 0, :], Mb[sel, 1, :]]  # the x and y rows: z carries the thrust's changes
         ys += [yb[sel, 0], yb[sel, 1]]
         keep[r] = sel
     if keep.sum() < 200:

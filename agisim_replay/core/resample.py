@@ -265,13 +265,12 @@ def thrust_crossover_hz(t_s: Array, a_log: Array, a_thrust: Array, up_e: Array, 
     nper = int(round(THRUST_COHERENCE_SEG_S * fs))
     if len(t_s) < THRUST_COHERENCE_MIN_SEGS * nper or fc_max_hz <= MIN_THRUST_CROSSOVER_HZ:
         return fc_max_hz
-    pxy = pxx = pyy = 0.0
-    for x, y in ((a_log - np.outer(a_log @ up_e, up_e)), (a_thrust - np.outer(a_thrust @ up_e, up_e))), :
-        for j in range(3):
-            f, p = csd(x[:, j], y[:, j], fs=fs, nperseg=nper)
-            pxy = pxy + p
-            pxx = pxx + welch(x[:, j], fs=fs, nperseg=nper)[1]
-            pyy = pyy + welch(y[:, j], fs=fs, nperseg=nper)[1]
+    x = a_log - np.outer(a_log @ up_e, up_e)  # horizontal parts (ECEF components)
+    y = a_thrust - np.outer(a_thrust @ up_e, up_e)
+    f, pxy = csd(x, y, fs=fs, nperseg=nper, axis=0)
+    pxy = np.sum(pxy, axis=1)
+    pxx = np.sum(welch(x, fs=fs, nperseg=nper, axis=0)[1], axis=1)
+    pyy = np.sum(welch(y, fs=fs, nperseg=nper, axis=0)[1], axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         coh = np.nan_to_num(np.abs(pxy) ** 2 / (pxx * pyy), nan=0.0)
     band = (f >= MIN_THRUST_CROSSOVER_HZ) & (f <= fc_max_hz)
