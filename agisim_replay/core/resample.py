@@ -22,7 +22,8 @@ z axis, so above the drag pole (~0.05 Hz) its horizontal acceleration is the til
 a = g + f with f = -T z_b. A log's velocity, low-passed at fc (and on the shared copter logs
 already incoherent with the tilt above ~2 Hz), does not carry that acceleration, and the replayed
 body-axis specific force then holds a spurious g·θ wherever the attitude moves faster than fc. So
-the velocity becomes the complementary pair V = LP_fc(v_log) + HP_fc(W), W = ∫(g_e - T z_b^e) dt,
+the horizontal velocity becomes the complementary pair V = LP_fc(v_log) + HP_fc(W), W = ∫(g_e - T z_b^e) dt
+(the vertical stays the logged velocity's),
 with the specific thrust T = -z_b·(V_log' - g_e) (the low band's specific force along the body z
 axis, >= 0) and HP = 1 - LP the same zero-phase Butterworth. W is formed on a grid of at least
 40 Hz (MIN_THRUST_GRID_HZ) so that its spline follows the attitude spline's tilt between the
@@ -317,7 +318,13 @@ def _thrust_axis_velocity(v_log: Array, V: CubicSpline, grid: Array, r_e: Array,
     fc = thrust_crossover_hz(tf, a_log, a_thrust, up_e / np.linalg.norm(up_e), fc_max_hz)
     w_f = CubicSpline(tf, a_thrust, axis=0).antiderivative()(tf)
     low = CubicSpline(grid, _lowpass(v_log - w_f[::up], fs, fc), axis=0)
-    return CubicSpline(tf, w_f + low(tf), axis=0), fc
+    v = w_f + low(tf)
+    # the vertical stays the logged velocity's (low-passed at the corner as before): the crossover
+    # is the horizontal's, and the thrust's magnitude changes (climb, altitude hold) are in the
+    # vertical velocity, not in the model's low-band T
+    u = -g_e / np.linalg.norm(g_e, axis=1, keepdims=True)
+    v += np.einsum("ki,ki->k", V(tf) - v, u)[:, None] * u
+    return CubicSpline(tf, v, axis=0), fc
 
 
 def _continuous_quat(q: Array) -> Array:

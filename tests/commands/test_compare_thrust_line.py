@@ -12,13 +12,13 @@ fall. Measured (first half's r, cm; second half's residual variance x + y):
 =================================  ======================  ============
 log                                 r (first half)          variance
 =================================  ======================  ============
-copter_real_ap344_crash.bin        3.1, 4.4, -3.9 (z ±0.15)   −19 %
+copter_real_ap344_crash.bin        2.8, 4.4, -3.8 (z ±0.15)   −19 %
 px4_ascend_test.ulg                2.9, -0.7, -8.4 (±0.5)     −56 %
-px4_auterion_quadrotor_local.ulg   1.7, 7.4, -5.1 (±0.4)      −36 %
-copter_real_ap36dev_hover.bin      0.2, -0.5, -0.3 (±0.03)    −3 %
+px4_auterion_quadrotor_local.ulg   1.6, 7.4, -5.0 (±0.4)      −36 %
+copter_real_ap36dev_hover.bin      0.2, -0.4, -0.2 (±0.03)    −2 %
 =================================  ======================  ============
 
-The halves agree on the height of the IMU above the thrust line to 0.7, 0.8 and 0.5 cm
+The halves agree on the height of the IMU above the thrust line to 0.6, 0.8 and 0.5 cm
 (ap344, ascend, auterion), several standard errors of each; x and y rest on the yaw
 acceleration alone and are known to 1.5-6 cm only.
 """

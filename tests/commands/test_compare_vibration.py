@@ -12,12 +12,12 @@ lines are sinusoids of steady amplitude. Measured (seed 0 unless said):
 ===========================  ===========  ===========  ===========  ===========
 statistic (sim / rec)         ap36 x       ap36 y       ap344 x      ap344 y
 ===========================  ===========  ===========  ===========  ===========
-residual PSD distance (dB)    0.48         0.41         0.59         0.39
-(z: 1.57 and 1.77 dB)
-second half from first half   1.03         1.05         1.55         2.00
-(z: 2.63 and 1.86 dB)
-hover band RMS, 16 seeds      +1.6 %       +4.7 %       +3.7 %       +4.5 %
-hover band kurtosis, 16 seeds +1.4 %       +7.9 %       −2.0 %       +5.0 %
+residual PSD distance (dB)    0.46         0.41         0.59         0.38
+(z: 1.32 and 1.78 dB)
+second half from first half   1.08         1.11         1.26         1.89
+(z: 2.40 and 2.01 dB)
+hover band RMS, 16 seeds      +1.1 %       +4.6 %       +3.8 %       +4.4 %
+hover band kurtosis, 16 seeds +1.2 %       +7.9 %       −2.0 %       +4.7 %
 the replay's floor (RMS)      −0.3 %       +0.9 %       −0.2 %       ~0 %
 ===========================  ===========  ===========  ===========  ===========
 
@@ -188,7 +188,7 @@ def test_the_hover_rms_is_the_replays_floor_plus_little(name: str, ax: str) -> N
     without the thrust axis +2.4, +5.4, +11.1, +4.6 %), and the fitted model stays within 4 points
     of that floor: the mean of 16 seeds scatters by ~1 % (2 SE: 2 points), and the model's
     broadband level, from Welch spectra (10 % floors, 5-bin smoothing), sits ~2 % in RMS above the
-    time-domain decomposition (4 % in power, measured on ap36 y). Measured: 1.9, 3.8, 3.9, 4.6
+    time-domain decomposition (4 % in power, measured on ap36 y). Measured: 1.4, 3.7, 3.9, 4.6
     points (ap36 x, y, ap344 x, y)."""
     hs = hover_runs(name)
     j = "xy".index(ax)

@@ -93,9 +93,10 @@ def test_the_thrust_axis_removes_the_tilt_the_velocity_does_not_cancel() -> None
     off = np.sqrt(np.mean(_band(f_off[:, :2], 200.0, 2.0) ** 2, axis=0))
     on = np.sqrt(np.mean(_band(f_on[:, :2], 200.0, 2.0) ** 2, axis=0))
     # without: the 3 Hz tilt g·1°/√2 = 0.12 m/s² stands uncancelled in the body axes (plus the
-    # velocity's noise). With: what is left is the thrust magnitude's approximation (the low band's
-    # specific force along z_b: second order in the 1° wobble, ~1.5e-4 g) and the 40 Hz spline of
-    # the thrust axis between the 10 Hz attitude samples (~0.2 % of the tilt acceleration at 3 Hz)
+    # velocity's noise). With: what is left (measured 0.8 %) is the thrust magnitude's approximation
+    # (the low band's specific force along z_b: second order in the 1° wobble, ~1.5e-4 g, which the
+    # kept vertical velocity does not share: the body x, y see it times the tilt) and the 40 Hz
+    # spline of the thrust axis between the 10 Hz attitude samples (~0.2 % of the tilt acceleration)
     assert np.all(off > 0.10), off
     assert np.all(on < 0.01 * off), (on, off)
     # the low band (the 5° wobble, 0.2-0.3 Hz) stays the logged velocity's: there the two fits'
