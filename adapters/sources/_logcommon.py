@@ -166,11 +166,7 @@ def parse_vector_m(name: str, value: Any) -> tuple[float, float, float]:
     (a point on the airframe); None = (0, 0, 0)."""
     if value is None or (isinstance(value, str) and not value.strip()):
         return (0.0, 0.0, 0.0)
-    parts: Any = value.split(",") if isinstance(value, str) else value
-    try:
-        x, y, z = (float(v) for v in parts)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"source option {name} needs X,Y,Z in metres (body FRD), got {value!r}") from err
+    x, y, z = _three_floats(value, f"source option {name} needs X,Y,Z in metres (body FRD), got {value!r}")
     if not all(math.isfinite(v) and abs(v) <= 10.0 for v in (x, y, z)):
         raise UsageError(f"source option {name} needs X,Y,Z within ±10 m (a point on the airframe), got {value!r}")
     return (x, y, z)
@@ -180,15 +176,21 @@ def parse_vector_m(name: str, value: Any) -> tuple[float, float, float]:
 THRUST_AXIS_CHOICES = ("auto", "on", "off")
 
 
+def _three_floats(value: Any, error: str) -> tuple[float, float, float]:
+    """"A,B,C" or a sequence of 3 numbers as floats; a :class:`UsageError` ``error`` otherwise."""
+    parts: Any = value.split(",") if isinstance(value, str) else value
+    try:
+        a, b, c = (float(x) for x in parts)
+    except (TypeError, ValueError):
+        raise UsageError(error) from None
+    return a, b, c
+
+
 def parse_origin(value: Any) -> tuple[float, float, float] | None:
     """Option ``origin``: "LAT,LON,ALT" (deg, deg, m AMSL) or a sequence of 3 numbers; None = unset."""
     if value is None or (isinstance(value, str) and not value.strip()):
         return None
-    parts: Any = value.split(",") if isinstance(value, str) else value
-    try:
-        lat, lon, alt = (float(x) for x in parts)
-    except (TypeError, ValueError):
-        raise UsageError(f"origin must be LAT,LON,ALT (degrees, degrees, metres), got {value!r}") from None
+    lat, lon, alt = _three_floats(value, f"origin must be LAT,LON,ALT (degrees, degrees, metres), got {value!r}")
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
         raise UsageError(f"origin must be LAT,LON,ALT with |LAT| <= 90 and |LON| <= 180, got {value!r}")
     return lat, lon, alt
@@ -326,6 +328,11 @@ def mav_type_airframe(mav_type: int | None) -> str:
     return "unknown" if mav_type is None else MAV_TYPE_AIRFRAME.get(int(mav_type), "unknown")
 
 
+def is_quadplane(params: dict[str, float]) -> bool:
+    """An ArduPlane with its VTOL motors enabled (Q_ENABLE), which reports itself a fixed wing."""
+    return float(params.get("Q_ENABLE", 0.0) or 0.0) > 0
+
+
 def ardupilot_airframe(messages: list[str], params: dict[str, float]) -> tuple[str, str]:
     """(airframe, the record that says so) of an ArduPilot DataFlash log from its text messages
     (the firmware line, "Frame: ...") and parameters (FRAME_CLASS, Q_ENABLE)."""
@@ -340,9 +347,7 @@ def ardupilot_airframe(messages: list[str], params: dict[str, float]) -> tuple[s
             return AP_FRAME_CLASS_AIRFRAME.get(AP_FRAME_WORD_CLASS[word], "unknown"), f"Frame: {frame}"
         return "unknown", firmware.split(" (")[0]
     if "Plane" in firmware:
-        if float(params.get("Q_ENABLE", 0.0) or 0.0) > 0:
-            return "vtol", "Q_ENABLE 1"
-        return "fixed-wing", firmware.split(" (")[0]
+        return ("vtol", "Q_ENABLE 1") if is_quadplane(params) else ("fixed-wing", firmware.split(" (")[0])
     if any(w in firmware for w in ("Rover", "APMrover", "Sub")):
         return "ground", firmware.split(" (")[0]
     if firmware:
@@ -823,7 +828,7 @@ def fit_piece(piece: Piece, opts: LogOptions, thrust_axis: bool = False) -> Traj
     return fit_trajectory(
         piece.t_s, piece.llh[:, 0], piece.llh[:, 1], piece.llh[:, 2], piece.v_n, piece.C_bc_n,
         gimbal_rad=piece.gimbal_rad, smoothing_hz=velocity_corner_hz(piece.t_s, opts.smoothing_hz),
-        thrust_axis=thrust_axis, nav_point_b_m=np.array(opts.nav_point_m) if any(opts.nav_point_m) else None,
+        thrust_axis=thrust_axis, nav_point_b_m=np.array(opts.nav_point_m),
     )
 
 

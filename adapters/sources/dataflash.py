@@ -386,9 +386,11 @@ class DataflashSource(lc.LogSource):
         return lc.NavLog(self.name, self.t0_ns, pos, vel, att, gim, notes)
 
     def _messages(self) -> list[str]:
-        """The log's text messages (MSG), in order."""
-        msg = self.df.table("MSG", ["Message"]) if self.df.has("MSG") else {}
-        return [m.split(b"\0", 1)[0].decode("ascii", "replace") for m in msg.get("Message", [])]
+        """The log's text messages (MSG), in order (read once)."""
+        if not hasattr(self, "_msgs"):
+            msg = self.df.table("MSG", ["Message"]) if self.df.has("MSG") else {}
+            self._msgs = [m.split(b"\0", 1)[0].decode("ascii", "replace") for m in msg.get("Message", [])]
+        return self._msgs
 
     def status_stretches(self) -> list[lc.Implausible]:
         """``XKF4``/``NKF4`` solution status ``SS`` and fault status ``FS`` of the EKF that gives

@@ -228,7 +228,7 @@ class TlogSource(lc.LogSource):
         self.nav = self._nav()
         self.nav.airframe = lc.mav_type_airframe(self.mav_type)
         self.nav.airframe_how = "" if self.mav_type is None else f"HEARTBEAT type {self.mav_type}"
-        if self.nav.airframe == "fixed-wing" and float(self.params.get("Q_ENABLE", 0.0) or 0.0) > 0:
+        if self.nav.airframe == "fixed-wing" and lc.is_quadplane(self.params):
             self.nav.airframe, self.nav.airframe_how = "vtol", "Q_ENABLE 1"  # ArduPlane quadplane
         self.repair_nav()
         if self.tl.truncated_at is not None:

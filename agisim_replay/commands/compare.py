@@ -444,16 +444,14 @@ def flight_mask(al: Aligned) -> np.ndarray:
     return al.air & ~_grow(~al.air, al.t_s, EDGE_S, EDGE_S)
 
 
-#: rad/s, 2 s RMS of the simulated motion's angular rate below which a copter holds its attitude
-#: (with the speed and climb bounds: the vibration model's own, core.vibration.HOVER_*)
-HOVER_RATE = HOVER_RATE_RPS
 
 
 def hover_mask(al: Aligned, speed_mps: float = HOVER_SPEED_MPS, climb_mps: float = HOVER_CLIMB_MPS,
-               rate_rps: float = HOVER_RATE) -> np.ndarray:
+               rate_rps: float = HOVER_RATE_RPS) -> np.ndarray:
     """Hover: steady flight (:func:`flight_mask`) holding position and attitude: the logged ground
     speed below ``speed_mps``, the climb rate below ``climb_mps``, the 2 s RMS of the simulated
-    angular rate (the navigation solution's) below ``rate_rps``."""
+    angular rate (the navigation solution's) below ``rate_rps``: by default the vibration model's
+    own bounds (core.vibration.HOVER_*)."""
     fs = 1.0 / float(np.median(np.diff(al.t_s))) if len(al.t_s) > 1 else 1.0
     win = max(1, int(round(2.0 * fs)))
     rate = np.sqrt(np.convolve(np.sum(al.gyro_truth_raw ** 2, axis=1), np.ones(win) / win, mode="same"))
@@ -508,6 +506,8 @@ def thrust_line(al: Aligned, fs_hz: float, mask: np.ndarray | None = None) -> di
     ``mask`` (default: steady flight); None with fewer than 200 samples."""
     from scipy.signal import butter, sosfiltfilt
 
+    from ..core.rotation import skew
+
     m = flight_mask(al) if mask is None else mask
     lo, hi = THRUST_LINE_BAND_HZ[0], min(THRUST_LINE_BAND_HZ[1], 0.4 * fs_hz)
     if m.sum() < 200 or hi <= lo:
@@ -521,12 +521,8 @@ def thrust_line(al: Aligned, fs_hz: float, mask: np.ndarray | None = None) -> di
         if r.stop - r.start < 60:
             continue
         w = al.gyro_truth_raw[r]  # the replayed rate: free of the accelerometer's vibration
-        dw = np.gradient(w, al.t_s[r], axis=0)
-        # α × r + ω × (ω × r) = (A(α) + ω ωᵀ − |ω|² I) r, A(α) the cross-product matrix of α
-        M = np.zeros((len(w), 3, 3))
-        M[:, 0, 1], M[:, 0, 2], M[:, 1, 0], M[:, 1, 2], M[:, 2, 0], M[:, 2, 1] = (
-            -dw[:, 2], dw[:, 1], dw[:, 2], -dw[:, 0], -dw[:, 1], dw[:, 0])
-        M += np.einsum("ki,kj->kij", w, w) - np.einsum("ki,ki->k", w, w)[:, None, None] * np.eye(3)
+        W = skew(w)
+        M = skew(np.gradient(w, al.t_s[r], axis=0)) + W @ W  # α × r + ω × (ω × r) = ([α×] + [ω×]²) r
         Mb = sosfiltfilt(sos, M.reshape(len(w), 9), axis=0).reshape(-1, 3, 3)
         yb = sosfiltfilt(sos, res[r], axis=0)
         sel = m[r]

@@ -313,7 +313,7 @@ def _thrust_axis_velocity(v_log: Array, V: CubicSpline, grid: Array, r_e: Array,
         r_b = np.asarray(nav_point_b_m, dtype=float)
         w, al = att(tf, 1), att(tf, 2)  # body rate and angular acceleration w.r.t. ECEF, body axes
         a_rel = np.cross(al, r_b) + np.cross(w, np.cross(w, r_b))
-        a_thrust = a_thrust + np.einsum("kij,kj->ki", C_be, a_rel)
+        a_thrust = a_thrust + mv(C_be, a_rel)
     up_e = -np.mean(g_e, axis=0)
     fc = thrust_crossover_hz(tf, a_log, a_thrust, up_e / np.linalg.norm(up_e), fc_max_hz)
     w_f = CubicSpline(tf, a_thrust, axis=0).antiderivative()(tf)
